@@ -1,0 +1,71 @@
+"""deltacomp: error analysis, calibration and driving-angle compensation of rotary Delta robots.
+
+The model and the numerical example are those of Shang et al., "Research on the Motion Error
+Analysis and Compensation Strategy of the Delta Robot", Mathematics 2019, 7(5), 411. Lengths are in
+mm and angles in rad throughout the library.
+"""
+
+from .exceptions import (
+    ConvergenceError,
+    DeltaCompError,
+    InputFileError,
+    ParameterError,
+    RobotFileError,
+    ShapeError,
+    SingularPoseError,
+    UnreachableError,
+)
+from .geometry import (
+    BUILTIN_ROBOTS,
+    ERROR_SOURCES,
+    PER_CHAIN_SOURCES,
+    ChainArrays,
+    DeltaRobot,
+    ErrorParams,
+    load_robot,
+)
+from .kinematics import (
+    Conditioning,
+    ForwardResult,
+    InverseResult,
+    conditioning,
+    dh_chain,
+    solve_forward,
+    solve_inverse,
+)
+from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
+from .trajectory import paper_trajectory, paper_times
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BUILTIN_ROBOTS",
+    "ERROR_SOURCES",
+    "PER_CHAIN_SOURCES",
+    "MODELS",
+    "ChainArrays",
+    "Conditioning",
+    "ConvergenceError",
+    "DeltaCompError",
+    "DeltaRobot",
+    "ErrorParams",
+    "ForwardResult",
+    "InputFileError",
+    "InverseResult",
+    "ParameterError",
+    "RobotFileError",
+    "ShapeError",
+    "SingularPoseError",
+    "UnreachableError",
+    "conditioning",
+    "dh_chain",
+    "load_robot",
+    "paper_times",
+    "paper_trajectory",
+    "parameter_jacobian",
+    "parameter_names",
+    "position_error",
+    "solve_forward",
+    "solve_inverse",
+    "transfer_coefficients",
+]

@@ -1,0 +1,73 @@
+"""Shared pieces of the CLI commands: options, reading points and angles, row messages."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..exceptions import UnreachableError
+from ..geometry import BUILTIN_ROBOTS, DeltaRobot, load_robot
+from ..io import CsvTable, read_csv
+from ..kinematics import FORWARD_REASONS, describe_chain_reasons
+
+POINT_COLUMNS = ["x_mm", "y_mm", "z_mm"]
+THETA_COLUMNS = ["theta1_deg", "theta2_deg", "theta3_deg"]
+
+
+def add_robot_option(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument(
+        "--robot",
+        default=default,
+        metavar="R.toml|NAME",
+        help=f"robot file (TOML) or built-in name ({', '.join(sorted(BUILTIN_ROBOTS))}); "
+        f"default: {default}",
+    )
+
+
+def add_io_options(p: argparse.ArgumentParser, in_help: str, out_help: str) -> None:
+    p.add_argument("--in", dest="inp", required=True, metavar="FILE.csv", help=in_help + " ('-' = stdin)")
+    p.add_argument("--out", required=True, metavar="FILE.csv", help=out_help + " ('-' = stdout)")
+
+
+def robot_from_args(args: argparse.Namespace) -> DeltaRobot:
+    return load_robot(args.robot)
+
+
+def read_points(path: str) -> tuple[CsvTable, NDArray[np.float64]]:
+    table = read_csv(path, required=POINT_COLUMNS)
+    return table, table.floats(POINT_COLUMNS)
+
+
+def read_angles(path: str) -> tuple[CsvTable, NDArray[np.float64]]:
+    table = read_csv(path, required=THETA_COLUMNS)
+    return table, np.radians(table.floats(THETA_COLUMNS))
+
+
+def unreachable_rows_error(
+    table: CsvTable, bad: NDArray[np.bool_], values: NDArray, reason: NDArray, *, what: str,
+    limit: int = 5
+) -> UnreachableError:
+    """An :class:`UnreachableError` naming the first data rows of ``table`` that fail.
+
+    ``reason`` is (n, 3) per-chain codes (inverse) or (n,) codes (forward).
+    """
+    rows = np.flatnonzero(bad)
+    parts, chains, reasons = [], [], []
+    for r in rows[:limit]:
+        v = ", ".join(f"{x:.6g}" for x in values[r])
+        if reason.ndim == 2:
+            ch = [k + 1 for k in range(3) if reason[r, k]]
+            why = describe_chain_reasons(reason[r])
+        else:
+            ch = []
+            why = FORWARD_REASONS[int(reason[r])]
+        chains.append(ch)
+        reasons.append(why)
+        parts.append(f"{table.where(int(r))}: {what} ({v}): {why}")
+    msg = f"{len(rows)} of {len(table)} row(s) unreachable" + (
+        f" (first {limit} listed)" if len(rows) > limit else ""
+    ) + ":\n  " + "\n  ".join(parts) + "\n(no output written; --allow-unreachable writes NaN and a 'reachable' column)"
+    return UnreachableError(msg, indices=[(int(r),) for r in rows[:limit]], chains=chains,
+                            reasons=reasons, count=len(rows))

@@ -1,0 +1,254 @@
+"""Error models: the position error ``dP`` of an actual robot driven by the nominal inverse.
+
+Three models, chosen by name (:data:`MODELS`):
+
+``paper``
+    Shang et al. eqs. (7), (9), (10), (12) summed as in eq. (13): each chain's open-loop
+    derivative of eq. (6), evaluated with the passive angles of the *nominal* inverse solution,
+    added over the three chains as if each chain alone moved the platform. Reproduced as
+    published so that the paper's figures can be regenerated; it is not the robot's behaviour.
+``linear``
+    The first-order model of the closed loop. With ``u_i = T - S_i`` (driven arm i, from its
+    sphere centre ``S_i`` to the tool ``T``) the loop constraints are
+    ``f_i = |u_i|^2 - c_i^2 = 0``; differentiating,
+    ``J_P dT + J_theta dtheta + J_e de = 0`` with ``J_P`` rows ``2 u_i``, hence
+    ``dT = -J_P^-1 (J_theta dtheta + J_e de)``. Only the component of a chain's open-loop
+    displacement along its own driven arm moves the platform, and the loop distributes it.
+``exact``
+    ``actual.forward(nominal.inverse(P)) - P``: no linearisation.
+
+The transfer coefficients ``Kq_s`` (eq. 13) are the columns of the ``(..., 3, 25)`` matrices
+returned by :func:`transfer_coefficients`; their column order is :func:`parameter_names`
+(``dr1_1, dr1_2, dr1_3, dr2_1, ..., rho_3, dd``), the order of
+:meth:`ErrorParams.as_vector <deltacomp.geometry.ErrorParams.as_vector>`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .exceptions import DeltaCompError, SingularPoseError
+from .geometry import PER_CHAIN_SOURCES, SOURCE_UNITS, ChainArrays, DeltaRobot, ErrorParams
+from .kinematics import as_batch3, elbow_tangents, loop_vectors, solve_forward, solve_inverse
+
+__all__ = [
+    "MODELS",
+    "LINEAR_MODELS",
+    "parameter_names",
+    "parameter_units",
+    "inv3",
+    "constraint_partials",
+    "parameter_jacobian",
+    "transfer_coefficients",
+    "position_error",
+]
+
+MODELS: tuple[str, ...] = ("paper", "linear", "exact")
+#: Models that have transfer coefficients (the exact model is nonlinear).
+LINEAR_MODELS: tuple[str, ...] = ("paper", "linear")
+
+
+def parameter_names() -> list[str]:
+    """Names of the 25 error parameters in column order, e.g. ``'dtheta_2'``, ``'dd'``."""
+    return ErrorParams.vector_names()
+
+
+def parameter_units() -> list[str]:
+    """``'mm'`` or ``'rad'`` for each of :func:`parameter_names`."""
+    return [SOURCE_UNITS[n] for n in PER_CHAIN_SOURCES for _ in range(3)] + [SOURCE_UNITS["dd"]]
+
+
+def check_model(model: str, valid: tuple[str, ...] = MODELS) -> str:
+    if model not in valid:
+        raise DeltaCompError(f"unknown model {model!r}; valid models: {', '.join(valid)}")
+    return model
+
+
+def inv3(M: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Batched inverse of ``(..., 3, 3)`` matrices by the adjugate; returns ``(inverse, det)``.
+
+    Singular matrices give ``inf``/NaN entries rather than an exception; callers check ``det``.
+    """
+    a, b, c = M[..., 0, 0], M[..., 0, 1], M[..., 0, 2]
+    d, e, f = M[..., 1, 0], M[..., 1, 1], M[..., 1, 2]
+    g, h, i = M[..., 2, 0], M[..., 2, 1], M[..., 2, 2]
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * A + b * B + c * C
+    adj = np.stack(
+        [
+            np.stack([A, c * h - b * i, b * f - c * e], axis=-1),
+            np.stack([B, a * i - c * g, c * d - a * f], axis=-1),
+            np.stack([C, b * g - a * h, a * e - b * d], axis=-1),
+        ],
+        axis=-2,
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return adj / det[..., None, None], det
+
+
+def constraint_partials(
+    points: ArrayLike, theta: ArrayLike, chains: ChainArrays
+) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
+    """Partial derivatives of the loop constraints at a pose.
+
+    Returns
+    -------
+    u : ndarray, (..., 3 chains, 3 xyz), mm
+        Driven-arm vectors ``T - S_i``.
+    g : dict of str to ndarray (..., 3 chains)
+        ``df_i / ds_i`` for every per-chain source ``s`` (units mm^2/mm or mm^2/rad) and
+        ``'dd'`` (``df_i / d(dd)``, one column per chain that all move together).
+    """
+    u = loop_vectors(points, theta, chains)
+    t = elbow_tangents(theta, chains)
+    th = as_batch3(theta, "theta") + chains.dtheta
+    ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
+    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+    radial = ux * ca - uz * sa  # u . (cos a, 0, -sin a)
+    xl = chains.r1 - chains.r2 + chains.a * np.cos(th)
+    g_arm = -2.0 * (radial * np.cos(th) - uy * np.sin(th))  # -2 u . dS/da
+    g_c = -2.0 * np.broadcast_to(chains.c, radial.shape)
+    g = {
+        "dr1": -2.0 * radial,
+        "dr2": 2.0 * radial,
+        "da": g_arm,
+        "dc": g_c,
+        "dalpha": -2.0 * (ux * (-xl * sa) + uz * (-xl * ca)),
+        "dtheta": -2.0 * np.einsum("...ik,...ik->...i", u, t),
+        "Re": g_arm,
+        "rho": g_c,
+        "dd": 2.0 * uy,
+    }
+    return u, g
+
+
+def parameter_jacobian(
+    points: ArrayLike, theta: ArrayLike, chains: ChainArrays, *, check: bool = True
+) -> NDArray[np.float64]:
+    """``dT / de`` of the closed loop at the pose ``(points, theta)``: shape ``(..., 3, 25)``.
+
+    Columns follow :func:`parameter_names`. ``points`` must be the tool position that
+    ``theta`` reaches on the robot ``chains`` (the derivative is taken there).
+
+    Raises
+    ------
+    SingularPoseError
+        Where the driven arms are (numerically) coplanar, ``J_P`` is singular.
+    """
+    u, g = constraint_partials(points, theta, chains)
+    Jinv, det = inv3(2.0 * u)
+    if check:
+        _check_singular(u, det)
+    with np.errstate(invalid="ignore"):
+        cols = [-(Jinv * g[s][..., None, :]) for s in PER_CHAIN_SOURCES]  # (..., 3, 3 chains)
+        dd = -np.einsum("...ij,...j->...i", Jinv, g["dd"])[..., None]
+    return np.concatenate(cols + [dd], axis=-1)
+
+
+def _check_singular(u: NDArray[np.float64], det: NDArray[np.float64]) -> None:
+    scale = 8.0 * np.prod(np.linalg.norm(u, axis=-1), axis=-1)
+    bad = ~(np.abs(det) > 1e-10 * scale)
+    if np.any(bad):
+        idx = [tuple(int(v) for v in r) for r in np.argwhere(bad)[:5]]
+        raise SingularPoseError(
+            f"{int(bad.sum())} pose(s) are parallel-singular (driven arms coplanar, J_P not "
+            f"invertible); first indices: {idx}",
+            indices=idx,
+            count=int(bad.sum()),
+        )
+
+
+def _paper_coefficients(
+    robot: DeltaRobot, res_theta: NDArray, th2: NDArray, th3: NDArray
+) -> NDArray[np.float64]:
+    """Eqs. (7), (9), (10), (12) as published: per-chain open-loop derivatives of eq. (6)."""
+    r1, r2, a, c = robot.r1, robot.r2, robot.a, robot.c
+    al = np.asarray(robot.alpha)
+    ca, sa = np.cos(al), np.sin(al)
+    t1 = res_theta  # nominal robot: commanded == actual arm angle
+    c1, s1 = np.cos(t1), np.sin(t1)
+    c2, s2 = np.cos(th2), np.sin(th2)
+    c3, s3 = np.cos(th3), np.sin(th3)
+    zero = np.zeros_like(t1)
+    one = np.ones_like(t1)
+    K = {
+        "dr1": (ca * one, zero, -sa * one),
+        "dr2": (-ca * one, zero, sa * one),
+        "da": (c1 * ca, -s1, -c1 * sa),
+        "dc": (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),
+        "dalpha": (
+            -r1 * sa + r2 * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca,
+            zero,
+            -r1 * ca + r2 * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa,
+        ),
+        "dtheta": (-a * s1 * ca, -a * c1, a * s1 * sa),
+    }
+    K["Re"] = K["da"]  # eq. (9): R_e is an equivalent driving-arm length change
+    K["rho"] = K["dc"]  # eq. (12): rho is an equivalent driven-arm length change
+    cols = [np.stack(K[s], axis=-2) for s in PER_CHAIN_SOURCES]  # each (..., 3 xyz, 3 chains)
+    dd = np.broadcast_to(np.array([0.0, -1.0, 0.0]), t1.shape[:-1] + (3,))[..., None]  # eq. (7)
+    return np.concatenate(cols + [dd], axis=-1)
+
+
+def _nominal_pose(robot: DeltaRobot, points: ArrayLike, unreachable: str):
+    nominal = robot.nominal()
+    p = as_batch3(points, "points")
+    res = solve_inverse(p, nominal.chains())
+    if unreachable == "raise":
+        res.raise_if_unreachable(p)
+    return nominal, p, res
+
+
+def transfer_coefficients(
+    robot: DeltaRobot, points: ArrayLike, model: str = "linear", *, unreachable: str = "raise"
+) -> NDArray[np.float64]:
+    """Error transfer coefficients ``K`` (eq. 13) at ``points``: shape ``(..., 3, 25)``.
+
+    ``K[..., q, k]`` is ``dq / de_k`` for direction q in (x, y, z) and parameter k of
+    :func:`parameter_names`, in mm/mm or mm/rad. Evaluated on the nominal robot at the nominal
+    inverse solution of ``points`` (only the robot's nominal geometry matters).
+
+    Parameters
+    ----------
+    model : {'paper', 'linear'}
+    unreachable : {'raise', 'nan'}
+    """
+    check_model(model, LINEAR_MODELS)
+    nominal, p, res = _nominal_pose(robot, points, unreachable)
+    if model == "paper":
+        return _paper_coefficients(nominal, res.theta, res.theta2, res.theta3)
+    ok = res.reachable
+    theta = np.where(ok[..., None], res.theta, 0.0)
+    K = parameter_jacobian(np.where(ok[..., None], p, 0.0), theta, nominal.chains(), check=False)
+    u = loop_vectors(np.where(ok[..., None], p, 0.0), theta, nominal.chains())
+    det = np.linalg.det(2.0 * u)
+    _check_singular(u[ok], det[ok])
+    return np.where(ok[..., None, None], K, np.nan)
+
+
+def position_error(
+    robot: DeltaRobot, points: ArrayLike, model: str = "exact", *, unreachable: str = "raise"
+) -> NDArray[np.float64]:
+    """Position error ``dP (..., 3)`` mm of ``robot`` driven by the nominal inverse of ``points``.
+
+    Parameters
+    ----------
+    robot : DeltaRobot
+        The actual robot (nominal geometry plus errors).
+    points : array_like, (..., 3), mm
+        Desired tool positions.
+    model : {'paper', 'linear', 'exact'}
+    unreachable : {'raise', 'nan'}
+        Points the nominal robot cannot reach (or, for ``exact``, poses the actual robot cannot
+        assume) raise :class:`~deltacomp.UnreachableError` or give NaN.
+    """
+    check_model(model)
+    if model in LINEAR_MODELS:
+        K = transfer_coefficients(robot, points, model, unreachable=unreachable)
+        return K @ robot.errors.as_vector()
+    nominal, p, res = _nominal_pose(robot, points, unreachable)
+    fw = solve_forward(res.theta, robot.chains())
+    if unreachable == "raise":
+        fw.raise_if_unreachable(res.theta)
+    return fw.points - p

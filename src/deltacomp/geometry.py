@@ -1,0 +1,456 @@
+"""Robot description: nominal geometry, per-chain error parameters and the robot TOML file.
+
+Notation follows Shang et al. (2019), section 2 and eqs. (6)-(12):
+
+* ``r1``, ``r2`` -- circumradius of the fixed and of the moving platform (mm);
+* ``a`` -- driving arm length A_i B_i (mm); ``c`` -- driven arm (parallelogram) length B_i C_i (mm);
+* ``d`` -- offset PN of the tool point below the moving platform centre (mm);
+* ``alpha_i`` -- angle of chain i about the global Y axis (rad), nominally 0, 120, 240 deg.
+
+Error parameters (:class:`ErrorParams`), each one value per chain i = 1..3 except ``dd``:
+
+* ``dr1, dr2, da, dc`` (mm), ``dalpha`` (rad) -- dimension errors, eq. (7);
+* ``Re`` (mm) -- revolute joint clearance, an equivalent driving-arm length change, eq. (9);
+* ``dtheta`` (rad) -- driving error, the actual arm angle is the command plus ``dtheta``, eq. (10);
+* ``rho`` (mm) -- spherical joint clearance, an equivalent driven-arm length change, eq. (12);
+* ``dd`` (mm) -- error of the tool offset ``d``.
+
+The *actual* chain i therefore has ``r1 + dr1_i``, ``r2 + dr2_i``, ``a + da_i + Re_i``,
+``c + dc_i + rho_i`` and is rotated as a whole (base and platform joint together, eq. 6) to
+``alpha_i + dalpha_i``; the tool is ``d + dd`` below the platform centre.
+
+Units inside the library are millimetres and radians; the TOML file spells units in its keys.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .exceptions import ParameterError, RobotFileError
+
+__all__ = [
+    "ERROR_SOURCES",
+    "PER_CHAIN_SOURCES",
+    "SOURCE_UNITS",
+    "ChainArrays",
+    "ErrorParams",
+    "DeltaRobot",
+    "BUILTIN_ROBOTS",
+    "load_robot",
+]
+
+#: Per-chain error sources, in the paper's order.
+PER_CHAIN_SOURCES: tuple[str, ...] = ("dr1", "dr2", "da", "dc", "dalpha", "dtheta", "Re", "rho")
+#: All error sources (``dd`` is one value for the whole robot).
+ERROR_SOURCES: tuple[str, ...] = PER_CHAIN_SOURCES + ("dd",)
+#: Unit of each source as a key suffix in files ("mm" or "rad").
+SOURCE_UNITS: dict[str, str] = {
+    "dr1": "mm",
+    "dr2": "mm",
+    "da": "mm",
+    "dc": "mm",
+    "dalpha": "rad",
+    "dtheta": "rad",
+    "Re": "mm",
+    "rho": "mm",
+    "dd": "mm",
+}
+
+_GEOMETRY_KEYS = ("r1_mm", "r2_mm", "a_mm", "c_mm", "d_mm", "alpha_deg", "alpha_rad")
+_PAPER_GEOMETRY = dict(r1=200.0, r2=200.0, a=200.0, c=400.0, d=0.0)
+_PAPER_ALPHA_DEG = (0.0, 120.0, 240.0)
+
+
+class ChainArrays(NamedTuple):
+    """Effective (actual) per-chain parameters as arrays, the input of the kinematic kernels.
+
+    Every field broadcasts against a trailing chain axis of length 3: shape ``(..., 3)``
+    (``D`` may be ``(..., 1)``). Leading dimensions let one call evaluate many robots at once.
+
+    Attributes
+    ----------
+    r1, r2, a, c : ndarray, (..., 3), mm
+        Effective fixed/moving platform radius, driving and driven arm length of each chain.
+    alpha : ndarray, (..., 3), rad
+        Effective chain angle about Y.
+    dtheta : ndarray, (..., 3), rad
+        Driving error (actual arm angle minus commanded).
+    D : ndarray, (..., 1), mm
+        Effective tool offset below the platform centre, ``d + dd``.
+    """
+
+    r1: NDArray[np.float64]
+    r2: NDArray[np.float64]
+    a: NDArray[np.float64]
+    c: NDArray[np.float64]
+    alpha: NDArray[np.float64]
+    dtheta: NDArray[np.float64]
+    D: NDArray[np.float64]
+
+
+def _triple(name: str, value: Any) -> tuple[float, float, float]:
+    """One number (all chains) or a sequence of three, as a tuple of 3 finite floats."""
+    if isinstance(value, bool):
+        raise ParameterError(f"{name}: expected a number or a list of 3 numbers, got {value!r}")
+    if isinstance(value, (int, float, np.floating, np.integer)):
+        vals = (float(value),) * 3
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(
+                f"{name}: expected a number or a list of 3 numbers, got {value!r}"
+            ) from None
+        if arr.shape == ():
+            vals = (float(arr),) * 3
+        elif arr.shape == (3,):
+            vals = tuple(float(v) for v in arr)
+        else:
+            raise ParameterError(
+                f"{name}: expected one number or a list of 3 (one per chain), got shape {arr.shape}"
+            )
+    for i, v in enumerate(vals):
+        if not math.isfinite(v):
+            raise ParameterError(f"{name}: chain {i + 1} value {v} is not finite")
+    return vals  # type: ignore[return-value]
+
+
+def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ParameterError(f"{name}: expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(f"{name}: value {v} is not finite")
+    return v
+
+
+@dataclass(frozen=True)
+class ErrorParams:
+    """Error parameters of an actual robot, in the paper's notation (mm and rad).
+
+    Each per-chain field is a tuple of three floats (chains 1, 2, 3); the constructor also
+    accepts one number for all chains or any length-3 sequence. ``dd`` is one float.
+    """
+
+    dr1: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dr2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    da: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dc: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dalpha: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dtheta: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    Re: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rho: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dd: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in PER_CHAIN_SOURCES:
+            object.__setattr__(self, name, _triple(name, getattr(self, name)))
+        object.__setattr__(self, "dd", _finite("dd", self.dd))
+
+    @classmethod
+    def uniform(cls, value: float) -> "ErrorParams":
+        """Every source of every chain equal to ``value`` (mm or rad), ``dd = 0`` (Table 2)."""
+        return cls(**{name: value for name in PER_CHAIN_SOURCES})
+
+    @classmethod
+    def from_vector(cls, vector: ArrayLike) -> "ErrorParams":
+        """Inverse of :meth:`as_vector`: 25 values, per-chain sources in order, then ``dd``."""
+        v = np.asarray(vector, dtype=float)
+        if v.shape != (25,):
+            raise ParameterError(f"error vector: expected shape (25,), got {v.shape}")
+        kw = {name: v[3 * k : 3 * k + 3] for k, name in enumerate(PER_CHAIN_SOURCES)}
+        return cls(**kw, dd=float(v[24]))
+
+    def as_vector(self) -> NDArray[np.float64]:
+        """All 25 values: ``dr1_1..3, dr2_1..3, ..., rho_1..3, dd`` (mm/rad)."""
+        return np.array([x for n in PER_CHAIN_SOURCES for x in getattr(self, n)] + [self.dd])
+
+    @staticmethod
+    def vector_names() -> list[str]:
+        """Names of the entries of :meth:`as_vector`, e.g. ``'da_2'`` and ``'dd'``."""
+        return [f"{n}_{i}" for n in PER_CHAIN_SOURCES for i in (1, 2, 3)] + ["dd"]
+
+    def is_zero(self) -> bool:
+        return not np.any(self.as_vector())
+
+    def scaled(self, factor: float) -> "ErrorParams":
+        """All errors multiplied by ``factor``."""
+        return ErrorParams.from_vector(self.as_vector() * factor)
+
+
+def _alpha_deg_exact(alpha: tuple[float, float, float]) -> list[float] | None:
+    """Degrees that convert back to exactly these radians, or None if there are none."""
+    out = []
+    for rad in alpha:
+        deg = math.degrees(rad)
+        for cand in [round(deg, k) for k in range(6, 13)] + [deg]:
+            if math.radians(cand) == rad:
+                out.append(cand)
+                break
+        else:
+            return None
+    return out
+
+
+@dataclass(frozen=True)
+class DeltaRobot:
+    """A rotary Delta robot: nominal geometry plus error parameters (the *actual* robot).
+
+    Parameters
+    ----------
+    r1, r2, a, c : float
+        Fixed/moving platform circumradius, driving arm and driven arm length, mm (> 0).
+    d : float
+        Tool offset PN below the moving platform centre, mm (>= 0).
+    alpha : sequence of 3 float
+        Chain angles about Y, rad.
+    errors : ErrorParams
+        Errors of the actual robot; all zero for the nominal robot.
+
+    Examples
+    --------
+    >>> import deltacomp as dc
+    >>> robot = dc.DeltaRobot.paper()
+    >>> theta = robot.inverse([0.0, -500.0, 0.0])
+    """
+
+    r1: float = 200.0
+    r2: float = 200.0
+    a: float = 200.0
+    c: float = 400.0
+    d: float = 0.0
+    alpha: tuple[float, float, float] = tuple(math.radians(x) for x in _PAPER_ALPHA_DEG)  # type: ignore[assignment]
+    errors: ErrorParams = field(default_factory=ErrorParams)
+
+    def __post_init__(self) -> None:
+        for name in ("r1", "r2", "a", "c"):
+            v = _finite(name, getattr(self, name))
+            if v <= 0:
+                raise ParameterError(f"{name}: length must be positive, got {v}")
+            object.__setattr__(self, name, v)
+        d = _finite("d", self.d)
+        if d < 0:
+            raise ParameterError(f"d: tool offset below the platform must be >= 0, got {d}")
+        object.__setattr__(self, "d", d)
+        object.__setattr__(self, "alpha", _triple("alpha", self.alpha))
+        if not isinstance(self.errors, ErrorParams):
+            raise ParameterError(f"errors: expected ErrorParams, got {type(self.errors).__name__}")
+        e = self.errors
+        for i in range(3):
+            for label, val in (
+                ("r1 + dr1", self.r1 + e.dr1[i]),
+                ("r2 + dr2", self.r2 + e.dr2[i]),
+                ("a + da + Re", self.a + e.da[i] + e.Re[i]),
+                ("c + dc + rho", self.c + e.dc[i] + e.rho[i]),
+            ):
+                if val <= 0:
+                    raise ParameterError(f"chain {i + 1}: effective {label} = {val} is not positive")
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def paper(cls) -> "DeltaRobot":
+        """The nominal robot of the paper's section 5 (r1 = r2 = a = 200, c = 400 mm, d = 0)."""
+        return cls()
+
+    @classmethod
+    def paper_table2(cls) -> "DeltaRobot":
+        """The paper's robot with Table 2's errors: 0.02 mm or 0.02 rad on every source, dd = 0."""
+        return cls(errors=ErrorParams.uniform(0.02))
+
+    def nominal(self) -> "DeltaRobot":
+        """The same robot without errors."""
+        return replace(self, errors=ErrorParams())
+
+    def with_errors(self, errors: ErrorParams | None = None, **sources: Any) -> "DeltaRobot":
+        """A copy with other errors: a whole :class:`ErrorParams`, or some sources replaced."""
+        base = self.errors if errors is None else errors
+        return replace(self, errors=replace(base, **sources))
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.errors.is_zero()
+
+    # ------------------------------------------------------------------ arrays for kernels
+    def chains(self, *, nominal: bool = False) -> ChainArrays:
+        """Effective per-chain parameters as :class:`ChainArrays` of shape (3,) (``D``: (1,))."""
+        e = ErrorParams() if nominal else self.errors
+        f = lambda t: np.asarray(t, dtype=float)  # noqa: E731
+        return ChainArrays(
+            r1=self.r1 + f(e.dr1),
+            r2=self.r2 + f(e.dr2),
+            a=self.a + f(e.da) + f(e.Re),
+            c=self.c + f(e.dc) + f(e.rho),
+            alpha=f(self.alpha) + f(e.dalpha),
+            dtheta=f(e.dtheta),
+            D=np.array([self.d + e.dd]),
+        )
+
+    # ------------------------------------------------------------------ kinematics
+    def solve_inverse(self, points: ArrayLike, *, branch: str = "outward"):
+        """Full inverse kinematics; see :func:`deltacomp.kinematics.solve_inverse`."""
+        from .kinematics import solve_inverse
+
+        return solve_inverse(points, self.chains(), branch=branch)
+
+    def inverse(self, points: ArrayLike, *, branch: str = "outward", unreachable: str = "raise"):
+        """Commanded driving angles ``theta (..., 3)`` rad that put the tool at ``points`` mm.
+
+        ``unreachable='raise'`` (default) raises :class:`~deltacomp.UnreachableError` naming the
+        first unreachable indices and chains; ``'nan'`` returns NaN angles there instead (use
+        :meth:`solve_inverse` for the ``reachable`` mask).
+        """
+        from .kinematics import inverse
+
+        return inverse(points, self.chains(), branch=branch, unreachable=unreachable)
+
+    def solve_forward(self, theta: ArrayLike):
+        """Full forward kinematics; see :func:`deltacomp.kinematics.solve_forward`."""
+        from .kinematics import solve_forward
+
+        return solve_forward(theta, self.chains())
+
+    def forward(self, theta: ArrayLike, *, unreachable: str = "raise"):
+        """Tool position ``(..., 3)`` mm of this (actual) robot for commanded ``theta (..., 3)`` rad."""
+        from .kinematics import forward
+
+        return forward(theta, self.chains(), unreachable=unreachable)
+
+    # ------------------------------------------------------------------ TOML
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The robot file as a dict (the schema of :meth:`from_dict`)."""
+        geom: dict[str, Any] = {
+            "r1_mm": self.r1,
+            "r2_mm": self.r2,
+            "a_mm": self.a,
+            "c_mm": self.c,
+            "d_mm": self.d,
+        }
+        deg = _alpha_deg_exact(self.alpha)
+        if deg is not None:
+            geom["alpha_deg"] = deg
+        else:
+            geom["alpha_rad"] = list(self.alpha)
+        errs: dict[str, Any] = {}
+        for name in PER_CHAIN_SOURCES:
+            vals = list(getattr(self.errors, name))
+            errs[f"{name}_{SOURCE_UNITS[name]}"] = vals[0] if vals[0] == vals[1] == vals[2] else vals
+        errs["dd_mm"] = self.errors.dd
+        return {"geometry": geom, "errors": errs}
+
+    def to_toml_string(self) -> str:
+        import tomli_w
+
+        body = tomli_w.dumps(self.to_dict())
+        return "# deltacomp robot file: lengths in mm, angles as the key says\n" + body
+
+    def to_toml(self, path: str | Path) -> None:
+        """Write the robot file (atomically: a temporary file renamed into place)."""
+        from .io import atomic_write_text
+
+        atomic_write_text(path, self.to_toml_string())
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, source: str = "<dict>") -> "DeltaRobot":
+        """Build a robot from the parsed TOML schema; errors name ``source`` and the key."""
+
+        def fail(msg: str) -> RobotFileError:
+            return RobotFileError(f"{source}: {msg}")
+
+        if not isinstance(data, dict):
+            raise fail("expected a table at top level")
+        unknown = set(data) - {"geometry", "errors"}
+        if unknown:
+            raise fail(f"unknown table(s) {sorted(unknown)}; valid: ['errors', 'geometry']")
+        geom = data.get("geometry", {})
+        errs = data.get("errors", {})
+        for tname, t in (("geometry", geom), ("errors", errs)):
+            if not isinstance(t, dict):
+                raise fail(f"[{tname}] must be a table, got {type(t).__name__}")
+        bad = set(geom) - set(_GEOMETRY_KEYS)
+        if bad:
+            raise fail(f"unknown key(s) in [geometry]: {sorted(bad)}; valid: {list(_GEOMETRY_KEYS)}")
+        err_keys = [f"{n}_{SOURCE_UNITS[n]}" for n in ERROR_SOURCES]
+        bad = set(errs) - set(err_keys)
+        if bad:
+            raise fail(f"unknown key(s) in [errors]: {sorted(bad)}; valid: {err_keys}")
+        kw: dict[str, Any] = {}
+        try:
+            for key in ("r1_mm", "r2_mm", "a_mm", "c_mm", "d_mm"):
+                name = key[:-3]
+                if key in geom:
+                    kw[name] = _finite(f"[geometry] {key}", geom[key])
+                else:
+                    kw[name] = _PAPER_GEOMETRY[name]
+            if "alpha_deg" in geom and "alpha_rad" in geom:
+                raise fail("[geometry] give alpha_deg or alpha_rad, not both")
+            if "alpha_rad" in geom:
+                kw["alpha"] = _triple("[geometry] alpha_rad", geom["alpha_rad"])
+            else:
+                deg = _triple("[geometry] alpha_deg", geom.get("alpha_deg", list(_PAPER_ALPHA_DEG)))
+                if not isinstance(geom.get("alpha_deg", []), list):
+                    raise fail("[geometry] alpha_deg must be a list of 3 numbers")
+                kw["alpha"] = tuple(math.radians(v) for v in deg)
+            ekw: dict[str, Any] = {}
+            for name in PER_CHAIN_SOURCES:
+                key = f"{name}_{SOURCE_UNITS[name]}"
+                if key in errs:
+                    ekw[name] = _triple(f"[errors] {key}", errs[key])
+            if "dd_mm" in errs:
+                ekw["dd"] = _finite("[errors] dd_mm", errs["dd_mm"])
+            errors = ErrorParams(**ekw)
+        except RobotFileError:
+            raise
+        except ParameterError as exc:
+            raise fail(str(exc)) from None
+        try:
+            return cls(**kw, errors=errors)
+        except ParameterError as exc:
+            raise fail(str(exc)) from None
+
+    @classmethod
+    def from_toml_string(cls, text: str, *, source: str = "<string>") -> "DeltaRobot":
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
+        return cls.from_dict(data, source=source)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "DeltaRobot":
+        """Read a robot file; a missing or invalid file raises :class:`RobotFileError`."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise RobotFileError(f"{p}: robot file not found") from None
+        except OSError as exc:
+            raise RobotFileError(f"{p}: cannot read robot file: {exc.strerror}") from None
+        return cls.from_toml_string(text, source=str(p))
+
+
+#: Built-in robots by name.
+BUILTIN_ROBOTS = {
+    "paper": DeltaRobot.paper,
+    "paper-table2": DeltaRobot.paper_table2,
+}
+
+
+def load_robot(spec: "str | Path | DeltaRobot") -> DeltaRobot:
+    """A robot from a built-in name (``'paper'``, ``'paper-table2'``), a TOML path, or as is."""
+    if isinstance(spec, DeltaRobot):
+        return spec
+    s = str(spec)
+    if s in BUILTIN_ROBOTS:
+        return BUILTIN_ROBOTS[s]()
+    if not s.lower().endswith(".toml") and not Path(s).exists():
+        raise RobotFileError(
+            f"{s}: not a robot file and not a built-in robot; built-ins: {sorted(BUILTIN_ROBOTS)}"
+        )
+    return DeltaRobot.from_toml(s)

@@ -1,0 +1,490 @@
+"""Kinematics of the rotary Delta robot in the paper's frame (reference NumPy implementation).
+
+Frame (Shang et al., section 2): origin O at the fixed platform centre, X toward joint A_1, Y up
+(the platform works at negative y), chain i rotated about Y by ``alpha_i``. All lengths in mm,
+all angles in rad. Every function is batched: ``points (..., 3)``, ``theta (..., 3)``; robot
+parameters come as :class:`~deltacomp.geometry.ChainArrays` whose fields broadcast against a
+trailing chain axis, so leading dimensions can also index many robots.
+
+Derivation (checked against eqs. 3-6 in ``tests/test_kinematics.py``)
+-------------------------------------------------------------------
+Composing Table 1 (with the row-2 typo corrected to ``1T2 = M(x, a) R(z, th1) R(z, -th2)``)
+gives the tool point N of chain i, eq. (6)::
+
+    p = R_y(alpha_i) [r1 - r2 + a cos th1 + c cos th2 cos th3,
+                      -a sin th1 - c sin th2 cos th3 - d,
+                      -c sin th3]
+
+where ``R_y(alpha) (x', y, z') = (x' cos alpha + z' sin alpha, y, -x' sin alpha + z' cos alpha)``.
+Rotating the target into the chain's plane (eq. 4), ``t_x = x cos a - z sin a``,
+``t_y = y + d``, ``t_z = x sin a + z cos a``, the unknowns separate:
+``th3 = asin(-t_z / c)``, and with ``k0 = t_x - r1 + r2``, ``b0 = c cos th3`` the elbow
+condition ``(k0 - a cos th1)^2 + (t_y + a sin th1)^2 = b0^2`` is the paper's quadratic in
+``tan(th1 / 2)``. We solve the same equation in the equivalent, better conditioned form
+``k0 cos th1 - t_y sin th1 = E / a`` with ``E = (k0^2 + a^2 + t_y^2 - b0^2) / 2``, i.e.
+``th1 = -atan2(t_y, k0) -+ acos(E / (a hypot(k0, t_y)))``; the minus sign is the paper's branch
+(elbow outward: 40.54 deg at (0, -500, 0) instead of 139.46 deg).
+
+Forward kinematics intersects the three spheres of radius ``c_i`` around the elbows (shifted by
+the platform radius and the tool offset) in closed form and keeps the solution below the plane of
+the elbows (the working branch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .exceptions import ShapeError, UnreachableError
+from .geometry import ChainArrays
+
+__all__ = [
+    "REASONS",
+    "InverseResult",
+    "ForwardResult",
+    "Conditioning",
+    "as_batch3",
+    "rot",
+    "trans",
+    "dh_chain",
+    "chain_point_closed_form",
+    "solve_inverse",
+    "inverse",
+    "solve_forward",
+    "forward",
+    "elbow_centres",
+    "loop_vectors",
+    "loop_jacobian",
+    "conditioning",
+]
+
+#: Reason codes of the per-chain ``reason`` arrays of inverse results.
+REASONS = {
+    0: "reachable",
+    1: "out of the chain's plane reach: |t_z| > c (the point is farther than the driven arm "
+    "from the plane of the driving arm)",
+    2: "too far: the elbow circle and the driven-arm sphere do not meet (distance > a + c cos th3)",
+    3: "too close: the elbow circle and the driven-arm sphere do not meet (distance < |a - c cos th3|)",
+}
+#: Reason codes of forward results.
+FORWARD_REASONS = {
+    0: "reachable",
+    1: "the three driven arms cannot meet (no common point of the spheres)",
+    2: "degenerate: the three elbow centres are collinear",
+}
+_BRANCHES = {"outward": -1.0, "inward": 1.0}
+
+
+def as_batch3(x: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``x`` as a float array of shape ``(..., 3)``; a :class:`ShapeError` quotes the shape."""
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.ndim == 0 or arr.shape[-1] != 3:
+        raise ShapeError(f"{name}: expected shape (..., 3), got {arr.shape}")
+    return arr
+
+
+def _first_indices(mask: NDArray[np.bool_], limit: int) -> list[tuple[int, ...]]:
+    idx = np.argwhere(mask)[:limit]
+    return [tuple(int(v) for v in row) for row in idx]
+
+
+def describe_chain_reasons(codes) -> str:
+    """``'chains 1, 3: too far ...; chain 2: ...'`` for per-chain reason codes (zeros skipped)."""
+    groups: dict[int, list[int]] = {}
+    for k, code in enumerate(np.asarray(codes).tolist()):
+        if code:
+            groups.setdefault(int(code), []).append(k + 1)
+    return "; ".join(
+        f"chain{'s' if len(ks) > 1 else ''} {', '.join(map(str, ks))}: {REASONS[code]}"
+        for code, ks in groups.items()
+    )
+
+
+# --------------------------------------------------------------------------- Table 1 chain
+def trans(axis: str, dist: ArrayLike) -> NDArray[np.float64]:
+    """Homogeneous translation ``M(axis, dist)``, shape ``dist.shape + (4, 4)``."""
+    dist = np.asarray(dist, dtype=float)
+    out = np.broadcast_to(np.eye(4), dist.shape + (4, 4)).copy()
+    out[..., "xyz".index(axis), 3] = dist
+    return out
+
+
+def rot(axis: str, angle: ArrayLike) -> NDArray[np.float64]:
+    """Homogeneous rotation ``R(axis, angle)`` (right-handed), shape ``angle.shape + (4, 4)``.
+
+    ``R(y, alpha)`` is the paper's eq. (2).
+    """
+    angle = np.asarray(angle, dtype=float)
+    c, s = np.cos(angle), np.sin(angle)
+    out = np.broadcast_to(np.eye(4), angle.shape + (4, 4)).copy()
+    i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
+    out[..., i, i] = c
+    out[..., j, j] = c
+    out[..., i, j] = -s
+    out[..., j, i] = s
+    return out
+
+
+def dh_chain(
+    theta1: ArrayLike,
+    theta2: ArrayLike,
+    theta3: ArrayLike,
+    *,
+    r1: float,
+    r2: float,
+    a: float,
+    c: float,
+    d: float,
+    alpha: float,
+    theta4: ArrayLike = 0.0,
+    theta5: ArrayLike = 0.0,
+) -> NDArray[np.float64]:
+    """``O T_6`` of one chain: the product of the six transforms of Table 1 (eq. 3).
+
+    Row 2 of Table 1 reads ``R(x, a) M(z, th1)``; a rotation by a length is meaningless and the
+    result must match eq. (3), so the intended transform translates by ``a`` along x and then
+    rotates by ``th1`` about z: ``1T2 = M(x, a) R(z, th1) R(z, -th2)``.
+
+    Returns
+    -------
+    ndarray, (..., 4, 4)
+        Pose of frame 6 (tool frame N) in the global frame, lengths in mm.
+    """
+    t1, t2, t3, t4, t5 = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (theta1, theta2, theta3, theta4, theta5))
+    )
+    T01 = rot("y", np.full(t1.shape, alpha)) @ trans("x", np.full(t1.shape, r1)) @ rot("z", -t1)
+    T12 = trans("x", np.full(t1.shape, a)) @ rot("z", t1) @ rot("z", -t2)
+    T23 = rot("y", t3)
+    T34 = trans("x", np.full(t1.shape, c)) @ rot("y", -t3) @ rot("z", t2)
+    T45 = trans("x", np.full(t1.shape, -r2)) @ rot("y", np.full(t1.shape, -alpha)) @ rot("y", t4)
+    T56 = trans("y", np.full(t1.shape, -d)) @ rot("x", t5)
+    return T01 @ T12 @ T23 @ T34 @ T45 @ T56
+
+
+def chain_point_closed_form(
+    theta1: ArrayLike,
+    theta2: ArrayLike,
+    theta3: ArrayLike,
+    *,
+    r1: ArrayLike,
+    r2: ArrayLike,
+    a: ArrayLike,
+    c: ArrayLike,
+    d: ArrayLike,
+    alpha: ArrayLike,
+) -> NDArray[np.float64]:
+    """Tool point of one chain from its three joint angles, eq. (6). Shape ``(..., 3)`` mm."""
+    t1, t2, t3 = (np.asarray(v, dtype=float) for v in (theta1, theta2, theta3))
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    xl = r1 - np.asarray(r2) + a * np.cos(t1) + c * np.cos(t2) * np.cos(t3)
+    zl = -c * np.sin(t3)
+    y = -a * np.sin(t1) - c * np.sin(t2) * np.cos(t3) - d
+    x = xl * ca + zl * sa
+    z = -xl * sa + zl * ca
+    return np.stack(np.broadcast_arrays(x, y, z), axis=-1)
+
+
+# --------------------------------------------------------------------------- inverse
+@dataclass(frozen=True)
+class InverseResult:
+    """Result of :func:`solve_inverse`.
+
+    Attributes
+    ----------
+    theta : ndarray, (..., 3), rad
+        Commanded driving angles theta_i1 (actual arm angle minus the driving error); NaN where
+        a chain is unreachable.
+    theta2, theta3 : ndarray, (..., 3), rad
+        Passive angles of the driven arms (rotation and swing, Table 1), NaN where unreachable.
+    reachable : ndarray of bool, (...)
+        True where all three chains have a solution.
+    reason : ndarray of int, (..., 3)
+        Per-chain reason code, see :data:`REASONS` (0 = reachable).
+    """
+
+    theta: NDArray[np.float64]
+    theta2: NDArray[np.float64]
+    theta3: NDArray[np.float64]
+    reachable: NDArray[np.bool_]
+    reason: NDArray[np.int8]
+
+    def raise_if_unreachable(self, points: ArrayLike, *, limit: int = 5) -> None:
+        """Raise :class:`UnreachableError` naming the first ``limit`` unreachable points."""
+        bad = ~self.reachable
+        count = int(bad.sum())
+        if not count:
+            return
+        pts = np.asarray(points, dtype=float)
+        pts = np.broadcast_to(pts, self.theta.shape)
+        idx = _first_indices(bad, limit)
+        chains, reasons, parts = [], [], []
+        for ix in idx:
+            r = self.reason[ix]
+            ch = [k + 1 for k in range(3) if r[k]]
+            chains.append(ch)
+            why = describe_chain_reasons(r)
+            reasons.append(why)
+            p = ", ".join(f"{v:.6g}" for v in pts[ix])
+            parts.append(f"index {ix}: point ({p}) mm, {why}")
+        total = int(np.prod(self.reachable.shape)) if self.reachable.shape else 1
+        msg = f"{count} of {total} point(s) unreachable; first: " + " | ".join(parts)
+        raise UnreachableError(msg, indices=idx, chains=chains, reasons=reasons, count=count)
+
+
+def solve_inverse(
+    points: ArrayLike, chains: ChainArrays, *, branch: str = "outward"
+) -> InverseResult:
+    """Closed-form inverse kinematics (section 4.2) with per-chain parameters; never raises
+    for unreachable points (they get NaN and a reason code).
+
+    Parameters
+    ----------
+    points : array_like, (..., 3), mm
+        Desired tool positions.
+    chains : ChainArrays
+        Effective parameters (nominal or actual robot), broadcasting against ``(..., 3)``.
+    branch : {'outward', 'inward'}
+        Elbow branch; 'outward' is the paper's.
+    """
+    p = as_batch3(points, "points")
+    if branch not in _BRANCHES:
+        raise ValueError(f"branch: expected one of {sorted(_BRANCHES)}, got {branch!r}")
+    sign = _BRANCHES[branch]
+    x, y, z = p[..., 0:1], p[..., 1:2], p[..., 2:3]
+    ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
+    tx = x * ca - z * sa
+    ty = y + chains.D
+    tz = x * sa + z * ca
+    a, c = chains.a, chains.c
+    k0 = tx - chains.r1 + chains.r2
+    s3 = -tz / c
+    lateral_ok = np.abs(s3) <= 1.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        th3 = np.arcsin(s3)
+        b0 = c * np.cos(th3)
+        rr = np.hypot(k0, ty)
+        E = 0.5 * (k0 * k0 + a * a + ty * ty - b0 * b0)
+        q = E / (a * rr)
+        th_act = -np.arctan2(ty, k0) + sign * np.arccos(q)
+        th_act = np.arctan2(np.sin(th_act), np.cos(th_act))  # wrap to (-pi, pi]
+        th2 = np.arctan2(-ty - a * np.sin(th_act), k0 - a * np.cos(th_act))
+    reason = np.zeros(q.shape, dtype=np.int8)
+    reason[~lateral_ok] = 1
+    reason[lateral_ok & ~(q <= 1.0) & ~(q < -1.0)] = 2  # q > 1 or NaN (rr == 0 is "too close")
+    reason[lateral_ok & (q < -1.0)] = 3
+    reason[lateral_ok & (rr == 0.0)] = 3
+    ok = reason == 0
+    nan = np.nan
+    theta = np.where(ok, th_act - chains.dtheta, nan)
+    return InverseResult(
+        theta=theta,
+        theta2=np.where(ok, th2, nan),
+        theta3=np.where(ok, th3, nan),
+        reachable=ok.all(axis=-1),
+        reason=reason,
+    )
+
+
+def inverse(
+    points: ArrayLike,
+    chains: ChainArrays,
+    *,
+    branch: str = "outward",
+    unreachable: str = "raise",
+) -> NDArray[np.float64]:
+    """Commanded driving angles ``(..., 3)`` rad; see :func:`solve_inverse`.
+
+    ``unreachable='raise'`` raises :class:`UnreachableError`; ``'nan'`` leaves NaN there.
+    """
+    if unreachable not in ("raise", "nan"):
+        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
+    res = solve_inverse(points, chains, branch=branch)
+    if unreachable == "raise":
+        res.raise_if_unreachable(points)
+    return res.theta
+
+
+# --------------------------------------------------------------------------- forward
+def elbow_centres(theta: ArrayLike, chains: ChainArrays) -> NDArray[np.float64]:
+    """Centres of the driven-arm spheres in tool coordinates, shape ``(..., 3 chains, 3 xyz)``.
+
+    Chain i's centre is its elbow B_i moved by ``-r2_i`` along the chain direction and by ``-D``
+    along y, so that the tool point T satisfies ``|T - S_i| = c_i`` for every chain.
+    """
+    th = as_batch3(theta, "theta") + chains.dtheta
+    a = chains.a
+    xl = chains.r1 - chains.r2 + a * np.cos(th)
+    yl = -a * np.sin(th) - chains.D
+    ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
+    return np.stack(np.broadcast_arrays(xl * ca, yl, -xl * sa), axis=-1)
+
+
+@dataclass(frozen=True)
+class ForwardResult:
+    """Result of :func:`solve_forward`.
+
+    Attributes
+    ----------
+    points : ndarray, (..., 3), mm
+        Tool position (NaN where unreachable).
+    reachable : ndarray of bool, (...)
+    reason : ndarray of int, (...)
+        See :data:`FORWARD_REASONS`.
+    """
+
+    points: NDArray[np.float64]
+    reachable: NDArray[np.bool_]
+    reason: NDArray[np.int8]
+
+    def raise_if_unreachable(self, theta: ArrayLike, *, limit: int = 5) -> None:
+        bad = ~self.reachable
+        count = int(bad.sum())
+        if not count:
+            return
+        th = np.broadcast_to(np.asarray(theta, dtype=float), self.points.shape)
+        idx = _first_indices(bad, limit)
+        parts, reasons = [], []
+        for ix in idx:
+            why = FORWARD_REASONS[int(self.reason[ix])]
+            reasons.append(why)
+            ang = ", ".join(f"{np.degrees(v):.6g}" for v in th[ix])
+            parts.append(f"index {ix}: theta ({ang}) deg, {why}")
+        total = int(np.prod(self.reachable.shape)) if self.reachable.shape else 1
+        msg = f"{count} of {total} pose(s) have no forward solution; first: " + " | ".join(parts)
+        raise UnreachableError(msg, indices=idx, chains=[[] for _ in idx], reasons=reasons, count=count)
+
+
+def solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardResult:
+    """Exact forward kinematics: intersection of the three driven-arm spheres, closed form.
+
+    Parameters
+    ----------
+    theta : array_like, (..., 3), rad
+        Commanded driving angles (the driving error ``chains.dtheta`` is added).
+    chains : ChainArrays
+        Effective parameters of the robot.
+    """
+    S = elbow_centres(theta, chains)
+    c = np.broadcast_to(chains.c, S.shape[:-1])
+    S1 = S[..., 0, :]
+    e2 = S[..., 1, :] - S1
+    e3 = S[..., 2, :] - S1
+    g22 = np.einsum("...k,...k->...", e2, e2)
+    g33 = np.einsum("...k,...k->...", e3, e3)
+    g23 = np.einsum("...k,...k->...", e2, e3)
+    c1s = c[..., 0] ** 2
+    b2 = 0.5 * (g22 + c1s - c[..., 1] ** 2)
+    b3 = 0.5 * (g33 + c1s - c[..., 2] ** 2)
+    n = np.cross(e2, e3)
+    det = np.einsum("...k,...k->...", n, n)  # = g22 g33 - g23^2 (Lagrange)
+    degenerate = ~(det > 1e-18 * (g22 * g33 + 1e-300))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = (g33 * b2 - g23 * b3) / det
+        v = (g22 * b3 - g23 * b2) / det
+        h = u[..., None] * e2 + v[..., None] * e3
+        rem = c1s - np.einsum("...k,...k->...", h, h)
+        # a tiny negative remainder at the boundary is rounding, not a miss
+        tol = 1e-12 * c1s
+        miss = rem < -tol
+        s = np.sqrt(np.maximum(rem, 0.0) / det)
+        s = -np.copysign(s, n[..., 1])  # the working branch: below the plane of the elbows
+        P = S1 + h + s[..., None] * n
+    reason = np.zeros(det.shape, dtype=np.int8)
+    reason[miss | ~np.isfinite(rem)] = 1
+    reason[degenerate] = 2
+    ok = reason == 0
+    return ForwardResult(points=np.where(ok[..., None], P, np.nan), reachable=ok, reason=reason)
+
+
+def forward(theta: ArrayLike, chains: ChainArrays, *, unreachable: str = "raise") -> NDArray[np.float64]:
+    """Tool position ``(..., 3)`` mm; see :func:`solve_forward`."""
+    if unreachable not in ("raise", "nan"):
+        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
+    res = solve_forward(theta, chains)
+    if unreachable == "raise":
+        res.raise_if_unreachable(theta)
+    return res.points
+
+
+# --------------------------------------------------------------------------- loop Jacobian
+def loop_vectors(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> NDArray[np.float64]:
+    """``u_i = T - S_i``: vector along each driven arm, shape ``(..., 3 chains, 3 xyz)`` mm."""
+    T = as_batch3(points, "points")
+    return T[..., None, :] - elbow_centres(theta, chains)
+
+
+def elbow_tangents(theta: ArrayLike, chains: ChainArrays) -> NDArray[np.float64]:
+    """``dS_i / dtheta_i``, shape ``(..., 3 chains, 3 xyz)`` mm/rad."""
+    th = as_batch3(theta, "theta") + chains.dtheta
+    a = chains.a
+    ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
+    dxl = -a * np.sin(th)
+    dyl = -a * np.cos(th)
+    return np.stack(np.broadcast_arrays(dxl * ca, dyl, -dxl * sa), axis=-1)
+
+
+def loop_jacobian(
+    points: ArrayLike, theta: ArrayLike, chains: ChainArrays
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Jacobians of the loop constraints ``f_i = |T - S_i|^2 - c_i^2 = 0``.
+
+    Returns
+    -------
+    J_P : ndarray, (..., 3, 3)
+        ``df_i / dT`` (rows ``2 u_i``), mm.
+    J_theta : ndarray, (..., 3)
+        Diagonal ``df_i / dtheta_i = -2 u_i . dS_i/dtheta_i``, mm^2/rad.
+    """
+    u = loop_vectors(points, theta, chains)
+    t = elbow_tangents(theta, chains)
+    return 2.0 * u, -2.0 * np.einsum("...ik,...ik->...i", u, t)
+
+
+@dataclass(frozen=True)
+class Conditioning:
+    """Conditioning of the pose (see :func:`conditioning`).
+
+    Attributes
+    ----------
+    cond : ndarray, (...)
+        Condition number of ``dT/dtheta`` (1 is isotropic, inf is singular).
+    sigma_min, sigma_max : ndarray, (...), mm/rad
+        Extreme singular values of ``dT/dtheta``.
+    parallel : ndarray, (...)
+        ``|det|`` of the three unit driven-arm directions, in [0, 1]; 0 is a parallel (forward)
+        singularity where the platform gains a freedom.
+    serial : ndarray, (...)
+        Smallest ``|cos|`` between a driven arm and its elbow's path, in [0, 1]; 0 is a serial
+        (inverse) singularity at the workspace boundary, arm and driven arm aligned.
+    """
+
+    cond: NDArray[np.float64]
+    sigma_min: NDArray[np.float64]
+    sigma_max: NDArray[np.float64]
+    parallel: NDArray[np.float64]
+    serial: NDArray[np.float64]
+
+
+def conditioning(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Conditioning:
+    """Conditioning of the poses ``(points, theta)`` of a robot (points must match theta)."""
+    u = loop_vectors(points, theta, chains)
+    t = elbow_tangents(theta, chains)
+    un = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    tn = t / np.linalg.norm(t, axis=-1, keepdims=True)
+    parallel = np.abs(np.linalg.det(un))
+    serial = np.min(np.abs(np.einsum("...ik,...ik->...i", un, tn)), axis=-1)
+    JP, Jt = loop_jacobian(points, theta, chains)
+    # dT/dtheta = -J_P^-1 diag(J_theta) = -M^-1 with M = diag(J_theta)^-1 J_P, so its singular
+    # values are the reciprocals of M's; no inverse is formed, and singular poses give inf.
+    safe = np.abs(Jt) > 1e-12 * np.max(np.abs(JP), axis=-1) ** 2
+    M = JP / np.where(safe, Jt, 1.0)[..., None]
+    M = np.where(np.isfinite(M), M, 0.0)
+    sv = np.linalg.svd(M, compute_uv=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        smax = np.where(safe.all(-1), 1.0 / sv[..., -1], np.inf)
+        smin = np.where(safe.all(-1), 1.0 / sv[..., 0], 0.0)
+        cond = np.where(safe.all(-1) & (sv[..., -1] > 0), sv[..., 0] / sv[..., -1], np.inf)
+    return Conditioning(cond=cond, sigma_min=smin, sigma_max=smax, parallel=parallel, serial=serial)

@@ -1,0 +1,51 @@
+"""Shared fixtures and Hypothesis strategies."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import settings
+from hypothesis import strategies as st
+
+import deltacomp as dc
+
+settings.register_profile("ci", max_examples=60, deadline=None)
+settings.register_profile("dev", max_examples=30, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def random_errors(rng: np.random.Generator, scale: float = 0.02) -> dc.ErrorParams:
+    """Errors of Table 2's size (mm or rad) in random directions, dd included."""
+    return dc.ErrorParams.from_vector(rng.uniform(-scale, scale, 25))
+
+
+def random_robot(rng: np.random.Generator, scale: float = 0.02) -> dc.DeltaRobot:
+    return dc.DeltaRobot.paper().with_errors(random_errors(rng, scale))
+
+
+def random_workspace_points(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Points well inside the paper robot's workspace (a cylinder below the base)."""
+    r = 100.0 * np.sqrt(rng.uniform(0, 1, n))
+    phi = rng.uniform(0, 2 * np.pi, n)
+    y = rng.uniform(-560.0, -400.0, n)
+    return np.stack([r * np.cos(phi), y, r * np.sin(phi)], axis=-1)
+
+
+seeds = st.integers(min_value=0, max_value=2**32 - 1)
+
+
+@pytest.fixture
+def paper() -> dc.DeltaRobot:
+    return dc.DeltaRobot.paper()
+
+
+@pytest.fixture
+def table2() -> dc.DeltaRobot:
+    return dc.DeltaRobot.paper_table2()
+
+
+@pytest.fixture
+def trajectory() -> np.ndarray:
+    return dc.paper_trajectory(dc.paper_times())

@@ -1,0 +1,193 @@
+"""Kinematics: Table 1 chain vs eq. (6), inverse/forward, reachability, conditioning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import deltacomp as dc
+from deltacomp import kinematics as kin
+from conftest import random_robot, random_workspace_points, seeds
+
+
+@given(seeds)
+def test_table1_chain_equals_eq6(seed):
+    rng = np.random.default_rng(seed)
+    n = 20
+    th1, th2, th3, th4, th5 = rng.uniform(-np.pi, np.pi, (5, n))
+    par = dict(r1=rng.uniform(50, 300), r2=rng.uniform(20, 200), a=rng.uniform(50, 300),
+               c=rng.uniform(100, 800), d=rng.uniform(0, 100), alpha=rng.uniform(-np.pi, np.pi))
+    T = kin.dh_chain(th1, th2, th3, theta4=th4, theta5=th5, **par)
+    p = kin.chain_point_closed_form(th1, th2, th3, **par)
+    assert np.allclose(T[..., :3, 3], p, atol=1e-9)
+    # rotation part of eq. (3): R(y, th4) R(x, th5)
+    R = (kin.rot("y", th4) @ kin.rot("x", th5))[..., :3, :3]
+    assert np.allclose(T[..., :3, :3], R, atol=1e-12)
+    assert np.allclose(T[..., 3, :], [0, 0, 0, 1])
+
+
+def test_eq2_rotation_matrix():
+    a = 0.3
+    R = kin.rot("y", a)
+    expected = np.array([[np.cos(a), 0, np.sin(a), 0], [0, 1, 0, 0], [-np.sin(a), 0, np.cos(a), 0], [0, 0, 0, 1]])
+    assert np.allclose(R, expected)
+
+
+@pytest.mark.parametrize("y, deg", [(-500.0, 40.54), (-560.0, 59.80)])
+def test_paper_driving_angles(paper, y, deg):
+    theta = np.degrees(paper.inverse([0.0, y, 0.0]))
+    assert theta.shape == (3,)
+    assert np.allclose(theta, deg, atol=0.005)
+
+
+def test_inward_branch(paper):
+    th = np.degrees(paper.inverse([0.0, -500.0, 0.0], branch="inward"))
+    assert np.allclose(th, 139.458, atol=1e-3)
+    assert np.allclose(paper.forward(np.radians(th)), [0, -500, 0], atol=1e-9)
+
+
+def test_inverse_matches_paper_quadratic(paper):
+    """Our atan2/acos form against the paper's tan-half-angle quadratic (section 4.2)."""
+    rng = np.random.default_rng(1)
+    pts = random_workspace_points(rng, 200)
+    theta = paper.inverse(pts)
+    for i, al in enumerate(paper.alpha):
+        x, y, z = pts.T
+        tx, ty, tz = x * np.cos(al) - z * np.sin(al), paper.d + y, x * np.sin(al) + z * np.cos(al)
+        th3 = np.arcsin(-tz / paper.c)
+        b0, k0, a = paper.c * np.cos(th3), tx - paper.r1 + paper.r2, paper.a
+        t2 = b0**2 - k0**2 - a**2 - ty**2 - 2 * a * k0
+        t1 = -4 * a * ty
+        t0 = b0**2 - k0**2 - a**2 - ty**2 + 2 * a * k0
+        th1 = 2 * np.arctan((-t1 + np.sqrt(t1**2 - 4 * t2 * t0)) / (2 * t2))
+        assert np.allclose(theta[:, i], th1, atol=1e-10)
+
+
+@given(seeds)
+def test_forward_inverse_round_trip_with_errors(seed):
+    rng = np.random.default_rng(seed)
+    robot = random_robot(rng, scale=rng.choice([0.0, 0.02, 0.2]))
+    pts = random_workspace_points(rng, 50)
+    theta = robot.inverse(pts)
+    assert np.max(np.abs(robot.forward(theta) - pts)) < 1e-9
+    # and the other way round, from angles near the working region
+    th = theta + rng.uniform(-0.05, 0.05, theta.shape)
+    p = robot.forward(th)
+    assert np.max(np.abs(robot.inverse(p) - th)) < 1e-10
+
+
+def test_passive_angles_reproduce_eq6():
+    rng = np.random.default_rng(2)
+    robot = random_robot(rng)
+    pts = random_workspace_points(rng, 30)
+    res = robot.solve_inverse(pts)
+    ch = robot.chains()
+    for i in range(3):
+        p = kin.chain_point_closed_form(
+            res.theta[:, i] + ch.dtheta[i], res.theta2[:, i], res.theta3[:, i],
+            r1=ch.r1[i], r2=ch.r2[i], a=ch.a[i], c=ch.c[i], d=ch.D[0], alpha=ch.alpha[i])
+        assert np.allclose(p, pts, atol=1e-9)
+
+
+@pytest.mark.parametrize("shape", [(), (4,), (2, 3), (2, 1, 3)])
+def test_batch_shapes(paper, shape):
+    rng = np.random.default_rng(3)
+    pts = random_workspace_points(rng, int(np.prod(shape, dtype=int))).reshape(shape + (3,))
+    theta = paper.inverse(pts)
+    assert theta.shape == shape + (3,)
+    back = paper.forward(theta)
+    assert back.shape == shape + (3,)
+    assert np.allclose(back, pts, atol=1e-9)
+    res = paper.solve_inverse(pts)
+    assert res.reachable.shape == shape and res.reason.shape == shape + (3,)
+    flat = paper.inverse(pts.reshape(-1, 3)).reshape(shape + (3,))
+    assert np.array_equal(flat, theta)
+    cond = dc.conditioning(pts, theta, paper.chains())
+    assert cond.cond.shape == shape
+
+
+def test_many_robots_broadcast():
+    """Leading dimensions of the parameters index robots: (N, 1, 3) x (M, 3) -> (N, M, 3)."""
+    rng = np.random.default_rng(4)
+    robots = [random_robot(rng) for _ in range(4)]
+    stacked = dc.ChainArrays(*(np.stack([getattr(r.chains(), f) for r in robots])[:, None, :]
+                               for f in dc.ChainArrays._fields))
+    pts = random_workspace_points(rng, 6)
+    th = kin.inverse(pts, stacked)
+    assert th.shape == (4, 6, 3)
+    for k, r in enumerate(robots):
+        assert np.allclose(th[k], r.inverse(pts), atol=1e-13)
+    assert np.allclose(kin.forward(th, stacked), np.broadcast_to(pts, (4, 6, 3)), atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [[1.0, 2.0], [[1.0, 2.0, 3.0, 4.0]], 5.0])
+def test_shape_errors_quote_shapes(paper, bad):
+    with pytest.raises(dc.ShapeError, match=r"expected shape \(\.\.\., 3\), got"):
+        paper.inverse(bad)
+    with pytest.raises(dc.ShapeError):
+        paper.forward(bad)
+
+
+def test_unreachable_raises_with_indices_and_chains(paper):
+    pts = np.array([[0, -500, 0], [900, -500, 0], [0, -500, 0], [0, -100, 0]], float)
+    with pytest.raises(dc.UnreachableError) as exc:
+        paper.inverse(pts)
+    e = exc.value
+    assert e.count == 2
+    assert e.indices == [(1,), (3,)]
+    assert e.chains[0] == [1, 2, 3] and "too far" in e.reasons[0]
+    assert "too close" in e.reasons[1]
+    assert "index (1,)" in str(e) and "900" in str(e)
+
+
+def test_unreachable_nan_option(paper):
+    pts = np.array([[0, -500, 0], [0, -2000, 0]], float)
+    th = paper.inverse(pts, unreachable="nan")
+    assert np.all(np.isfinite(th[0])) and np.all(np.isnan(th[1]))
+    res = paper.solve_inverse(pts)
+    assert res.reachable.tolist() == [True, False]
+    assert res.reason[1].tolist() == [2, 2, 2]
+
+
+def test_lateral_reason(paper):
+    # far along z: chain 1's plane is z = 0, |z| > c
+    res = paper.solve_inverse([0.0, -300.0, 450.0])
+    assert res.reason[0] == 1
+
+
+def test_forward_unreachable():
+    short = dc.DeltaRobot(c=150.0)  # elbows 346 mm apart at theta = 0, driven arms 150 mm
+    th = np.array([[1.2, 1.2, 1.2], [0.0, 0.0, 0.0]])
+    with pytest.raises(dc.UnreachableError, match="cannot meet"):
+        short.forward(th)
+    res = short.solve_forward(th)
+    assert res.reachable.tolist() == [True, False]
+    assert np.all(np.isnan(res.points[1]))
+
+
+def test_forward_jacobian_vs_finite_differences(paper):
+    rng = np.random.default_rng(5)
+    robot = random_robot(rng)
+    pts = random_workspace_points(rng, 10)
+    theta = robot.inverse(pts)
+    JP, Jt = kin.loop_jacobian(pts, theta, robot.chains())
+    J = -np.linalg.solve(JP, np.eye(3) * Jt[..., None, :])
+    h = 1e-6
+    for k in range(3):
+        dth = np.zeros(3)
+        dth[k] = h
+        fd = (robot.forward(theta + dth) - robot.forward(theta - dth)) / (2 * h)
+        assert np.allclose(J[..., :, k], fd, rtol=1e-6, atol=1e-6)
+
+
+def test_conditioning_flags_singularities(paper):
+    pts = np.array([[0.0, -500.0, 0.0]])
+    c = dc.conditioning(pts, paper.inverse(pts), paper.chains())
+    assert 1.0 <= c.cond[0] < 10 and 0 < c.parallel[0] <= 1 and 0 < c.serial[0] <= 1
+    # at the bottom of the workspace the arms stretch: serial measure drops toward 0
+    deep = np.array([[0.0, -590.0, 0.0]])
+    th = paper.inverse(deep)
+    c2 = dc.conditioning(deep, th, paper.chains())
+    assert c2.serial[0] < c.serial[0] and c2.cond[0] > c.cond[0]
