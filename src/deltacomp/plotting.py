@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike
 from .geometry import DeltaRobot
 from .kinematics import elbow_centres
 
-__all__ = ["plot_frame", "save_figure"]
+__all__ = ["plot_frame", "save_figure", "plot_transfer_coefficients", "plot_total_error"]
 
 
 def _axes3d(ax=None):
@@ -84,3 +84,114 @@ def save_figure(fig, path: str | Path, *, svg: bool = True) -> list[Path]:
         fig.savefig(q, bbox_inches="tight")
         out.append(q)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Error-model figures (issue 3): transfer coefficients (paper Figs. 6, 7), total error (Fig. 8)
+# ---------------------------------------------------------------------------------------------
+
+_MODEL_STYLES = ("-", "--", ":", "-.")
+_CHAIN_COLOURS = ("tab:blue", "tab:orange", "tab:green")
+_DIRECTIONS = ("x", "y", "z")
+
+
+def _three_panels(fig=None):
+    """A figure with three stacked axes (x, y, z), sharing the time axis."""
+    import matplotlib.pyplot as plt
+
+    if fig is None:
+        fig = plt.figure(figsize=(7, 8))
+    axes = fig.get_axes()
+    if len(axes) != 3:
+        fig.clear()
+        axes = list(fig.subplots(3, 1, sharex=True))
+    return fig, axes
+
+
+def plot_transfer_coefficients(t: ArrayLike, coefficients: dict, source: str, *, fig=None):
+    """Transfer coefficients of one per-chain error source against time (paper Figs. 6 and 7).
+
+    Parameters
+    ----------
+    t : array_like, (n,), s
+        Sample times.
+    coefficients : dict of str to array_like (n, 3, 25)
+        Model name -> :func:`~deltacomp.error_models.transfer_coefficients` along the path.
+    source : str
+        A per-chain source name of :data:`~deltacomp.geometry.PER_CHAIN_SOURCES`, e.g. ``'da'``
+        (the paper's Fig. 6) or ``'dtheta'`` (Fig. 7).
+    fig : matplotlib Figure, optional
+        Drawn into (cleared unless it already has three axes); a new one by default.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Three panels ``Kx``, ``Ky``, ``Kz``; one line per chain (colour) and model (line style).
+    """
+    from .exceptions import DeltaCompError
+    from .geometry import PER_CHAIN_SOURCES, SOURCE_UNITS
+
+    if source not in PER_CHAIN_SOURCES:
+        raise DeltaCompError(
+            f"unknown per-chain source {source!r}; valid: {', '.join(PER_CHAIN_SOURCES)}"
+        )
+    t = np.asarray(t, dtype=float)
+    k0 = 3 * PER_CHAIN_SOURCES.index(source)
+    unit = f"mm/{SOURCE_UNITS[source]}"
+    fig, axes = _three_panels(fig)
+    for m, (model, K) in enumerate(coefficients.items()):
+        K = np.asarray(K, dtype=float)
+        if K.shape != t.shape + (3, 25):
+            raise DeltaCompError(
+                f"coefficients[{model!r}]: expected shape {t.shape + (3, 25)}, got {K.shape}"
+            )
+        for q, ax in enumerate(axes):
+            for i in range(3):
+                ax.plot(t, K[:, q, k0 + i], _MODEL_STYLES[m % len(_MODEL_STYLES)],
+                        color=_CHAIN_COLOURS[i], label=f"{model}, chain {i + 1}")
+    for q, ax in enumerate(axes):
+        ax.set_ylabel(f"K{_DIRECTIONS[q]} ({unit})")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=max(1, len(coefficients)), loc="best")
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(f"Error transfer coefficients of {source} in x, y, z")
+    return fig
+
+
+def plot_total_error(t: ArrayLike, errors: dict, *, fits: dict | None = None, fig=None):
+    """Total position error in x, y, z against time, one line per model (paper Fig. 8).
+
+    Parameters
+    ----------
+    t : array_like, (n,), s
+    errors : dict of str to array_like (n, 3), mm
+        Model name -> :func:`~deltacomp.error_models.position_error` along the path.
+    fits : dict of str to array_like (n, 3), mm, optional
+        Curves drawn dashed for comparison, e.g. the paper's fitted equations of section 5.
+    fig : matplotlib Figure, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Three panels ``dx``, ``dy``, ``dz`` in mm.
+    """
+    from .exceptions import DeltaCompError
+
+    t = np.asarray(t, dtype=float)
+    fig, axes = _three_panels(fig)
+    for kind, curves, style in (("errors", errors, "-"), ("fits", fits or {}, "--")):
+        for label, e in curves.items():
+            e = np.asarray(e, dtype=float)
+            if e.shape != t.shape + (3,):
+                raise DeltaCompError(
+                    f"{kind}[{label!r}]: expected shape {t.shape + (3,)}, got {e.shape}"
+                )
+            for q, ax in enumerate(axes):
+                ax.plot(t, e[:, q], style, label=label)
+    for q, ax in enumerate(axes):
+        ax.set_ylabel(f"d{_DIRECTIONS[q]} (mm)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title("Total position error in x, y, z")
+    return fig
