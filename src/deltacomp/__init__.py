@@ -35,6 +35,14 @@ from .kinematics import (
 )
 from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
 from .trajectory import paper_trajectory, paper_times
+from .sensitivity import (
+    ClearanceWorstCase,
+    ModelGap,
+    SourceRanking,
+    clearance_worst_case,
+    compare_models,
+    rank_sources,
+)
 
 __version__ = "0.1.0"
 
@@ -44,6 +52,7 @@ __all__ = [
     "PER_CHAIN_SOURCES",
     "MODELS",
     "ChainArrays",
+    "ClearanceWorstCase",
     "Conditioning",
     "ConvergenceError",
     "DeltaCompError",
@@ -52,11 +61,15 @@ __all__ = [
     "ForwardResult",
     "InputFileError",
     "InverseResult",
+    "ModelGap",
     "ParameterError",
     "RobotFileError",
     "ShapeError",
     "SingularPoseError",
+    "SourceRanking",
     "UnreachableError",
+    "clearance_worst_case",
+    "compare_models",
     "conditioning",
     "dh_chain",
     "load_robot",
@@ -65,6 +78,7 @@ __all__ = [
     "parameter_jacobian",
     "parameter_names",
     "position_error",
+    "rank_sources",
     "solve_forward",
     "solve_inverse",
     "transfer_coefficients",
