@@ -155,3 +155,32 @@ def test_error_model_batch_shapes(table2, shape):
     for m in dc.MODELS:
         assert dc.position_error(table2, pts, m).shape == shape + (3,)
     assert transfer_coefficients(table2, pts, "linear").shape == shape + (3, 25)
+
+
+def test_paper_fitted_errors_are_appendix_a_before_minus_ideal():
+    """Appendix A's 'before compensation' is the ideal path plus the section 5 fits (to the
+    table's 4 decimals), so the fits are what the paper's later figures are built on."""
+    from pathlib import Path
+
+    from deltacomp.error_models import paper_fitted_errors
+
+    d = np.genfromtxt(Path(__file__).parent / "data" / "appendix_a.csv", delimiter=",", skip_header=2)
+    t = d[:, 0]
+    before = d[:, [1, 4, 7]]
+    ideal = d[:, [3, 6, 9]]
+    assert np.allclose(ideal, dc.paper_trajectory(t), atol=6e-5)
+    assert np.max(np.abs(before - ideal - paper_fitted_errors(t))) < 6e-5
+    assert paper_fitted_errors(0.0) == pytest.approx([-2.22 * 0.25 * 2.75, -9.35,
+                                                      -1.5 * np.sin(np.pi / 18) + 0.03])
+    assert paper_fitted_errors(np.zeros((2, 4))).shape == (2, 4, 3)
+
+
+def test_paper_and_exact_gap_on_the_paper_example(table2, trajectory):
+    """The gap the README states: the paper model overstates the error ~2.2x (RMS, 3-D)."""
+    from deltacomp.sensitivity import compare_models
+
+    g = compare_models(table2, trajectory, "paper", "exact")
+    assert 2.0 < g.a_rms_3d_mm / g.b_rms_3d_mm < 2.5
+    assert g.max_3d_index == (0,) and 5.0 < g.max_3d_mm < 5.3
+    lin = compare_models(table2, trajectory, "linear", "exact")
+    assert lin.max_3d_mm < 0.1 * g.max_3d_mm  # the closed-loop linear model is close to exact

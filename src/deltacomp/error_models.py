@@ -42,6 +42,7 @@ __all__ = [
     "parameter_jacobian",
     "transfer_coefficients",
     "position_error",
+    "paper_fitted_errors",
 ]
 
 MODELS: tuple[str, ...] = ("paper", "linear", "exact")
@@ -146,9 +147,15 @@ def parameter_jacobian(
     return np.concatenate(cols + [dd], axis=-1)
 
 
-def _check_singular(u: NDArray[np.float64], det: NDArray[np.float64]) -> None:
+def _check_singular(
+    u: NDArray[np.float64], det: NDArray[np.float64], ok: NDArray[np.bool_] | None = None
+) -> None:
+    """Raise :class:`SingularPoseError` where ``det`` of ``2 u`` is negligible; only entries
+    where ``ok`` (e.g. reachable) are checked, and the listed indices are those of ``u``."""
     scale = 8.0 * np.prod(np.linalg.norm(u, axis=-1), axis=-1)
     bad = ~(np.abs(det) > 1e-10 * scale)
+    if ok is not None:
+        bad &= ok
     if np.any(bad):
         idx = [tuple(int(v) for v in r) for r in np.argwhere(bad)[:5]]
         raise SingularPoseError(
@@ -223,7 +230,7 @@ def transfer_coefficients(
     K = parameter_jacobian(np.where(ok[..., None], p, 0.0), theta, nominal.chains(), check=False)
     u = loop_vectors(np.where(ok[..., None], p, 0.0), theta, nominal.chains())
     det = np.linalg.det(2.0 * u)
-    _check_singular(u[ok], det[ok])
+    _check_singular(u, det, ok)
     return np.where(ok[..., None, None], K, np.nan)
 
 
@@ -252,3 +259,30 @@ def position_error(
     if unreachable == "raise":
         fw.raise_if_unreachable(res.theta)
     return fw.points - p
+
+
+def paper_fitted_errors(t_s: ArrayLike) -> NDArray[np.float64]:
+    """The paper's fitted curves of the total error along its trajectory (section 5), mm.
+
+    ``dx = -2.22 (t - 0.25)(t - 2.75)``, ``dy = t - 9.35``,
+    ``dz = -1.5 sin(2 pi t / 3 + pi / 18) + 0.1 t^2 + 0.03`` (the paper writes ``x`` for ``t``
+    in the first). Appendix A's "before compensation" columns are the ideal path plus exactly
+    these curves (to its 4 decimals), not the model's values.
+
+    Parameters
+    ----------
+    t_s : array_like, (...), s
+
+    Returns
+    -------
+    ndarray, (..., 3), mm
+    """
+    t = np.asarray(t_s, dtype=float)
+    return np.stack(
+        [
+            -2.22 * (t - 0.25) * (t - 2.75),
+            t - 9.35,
+            -1.5 * np.sin(2.0 * np.pi / 3.0 * t + np.pi / 18.0) + 0.1 * t**2 + 0.03,
+        ],
+        axis=-1,
+    )

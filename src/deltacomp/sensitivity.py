@@ -419,7 +419,7 @@ def clearance_worst_case(
     ch = nominal.chains()
     u = loop_vectors(pz, theta, ch)  # (..., 3, 3)
     Winv, det = inv3(u)
-    _check_singular(u[ok], det[ok])
+    _check_singular(u, 8.0 * det, ok)  # det(2u) = 8 det(u)
     W = Winv  # rows of U are u_i, so dT = U^-1 s
 
     axis = np.stack([np.sin(ch.alpha), np.zeros(3), np.cos(ch.alpha)], axis=-1)  # (3, 3)
