@@ -167,7 +167,9 @@ def plot_total_error(t: ArrayLike, errors: dict, *, fits: dict | None = None, fi
     errors : dict of str to array_like (n, 3), mm
         Model name -> :func:`~deltacomp.error_models.position_error` along the path.
     fits : dict of str to array_like (n, 3), mm, optional
-        Curves drawn dashed for comparison, e.g. the paper's fitted equations of section 5.
+        Curves drawn dashed for comparison, e.g. the paper's fitted equations of section 5
+        (:func:`~deltacomp.error_models.paper_fitted_errors`). The models are drawn solid,
+        dash-dotted, dotted, ... in the order given, so lines that coincide stay visible.
     fig : matplotlib Figure, optional
 
     Returns
@@ -179,15 +181,18 @@ def plot_total_error(t: ArrayLike, errors: dict, *, fits: dict | None = None, fi
 
     t = np.asarray(t, dtype=float)
     fig, axes = _three_panels(fig)
-    for kind, curves, style in (("errors", errors, "-"), ("fits", fits or {}, "--")):
-        for label, e in curves.items():
+    model_styles = ("-", "-.", ":", (0, (5, 1, 1, 1)))  # dashed "--" is kept for the fits
+    for kind, curves in (("errors", errors), ("fits", fits or {})):
+        for m, (label, e) in enumerate(curves.items()):
             e = np.asarray(e, dtype=float)
             if e.shape != t.shape + (3,):
                 raise DeltaCompError(
                     f"{kind}[{label!r}]: expected shape {t.shape + (3,)}, got {e.shape}"
                 )
+            style = "--" if kind == "fits" else model_styles[m % len(model_styles)]
             for q, ax in enumerate(axes):
-                ax.plot(t, e[:, q], style, label=label)
+                ax.plot(t, e[:, q], linestyle=style, lw=1.8 if kind == "fits" else 2.2 - 0.4 * m,
+                        label=label)
     for q, ax in enumerate(axes):
         ax.set_ylabel(f"d{_DIRECTIONS[q]} (mm)")
         ax.grid(True, alpha=0.3)

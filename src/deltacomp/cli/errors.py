@@ -1,0 +1,399 @@
+"""``deltacomp errors``, ``sensitivity``, ``sources`` and ``clearance``: the error models.
+
+Thin over :mod:`deltacomp.error_models` and :mod:`deltacomp.sensitivity`. Every command reads
+points (``x_mm,y_mm,z_mm``; other columns pass through), checks them all before writing anything,
+and defaults ``--robot`` to ``paper-table2`` (the paper's robot with Table 2's errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..error_models import (
+    LINEAR_MODELS,
+    MODELS,
+    check_model,
+    paper_fitted_errors,
+    position_error,
+    transfer_coefficients,
+)
+from ..exceptions import DeltaCompError, SingularPoseError
+from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot
+from ..io import CsvTable, columns_from_arrays, write_csv
+from ..sensitivity import EXACT_METHODS, check_source, clearance_worst_case, rank_sources
+from ._common import add_io_options, add_robot_option, read_points, robot_from_args, unreachable_rows_error
+
+DEFAULT_ROBOT = "paper-table2"
+_ROBOT_NOTE = (
+    f" --robot defaults to {DEFAULT_ROBOT}: the paper's robot with Table 2's errors "
+    "(0.02 mm or 0.02 rad on every source)."
+)
+_PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+# ============================================================================ parser
+def _add_common(
+    p: argparse.ArgumentParser, *, out: str | None, models: tuple[str, ...] | None,
+    allow_unreachable: bool = True,
+) -> None:
+    add_robot_option(p, DEFAULT_ROBOT)
+    if out is None:
+        p.add_argument("--in", dest="inp", required=True, metavar="FILE.csv",
+                       help="points CSV with x_mm,y_mm,z_mm ('-' = stdin)")
+    else:
+        add_io_options(p, "points CSV with x_mm,y_mm,z_mm", out)
+    if models is not None:
+        p.add_argument("--model", required=True, metavar="|".join(models),
+                       help=f"error model: {', '.join(models)}")
+    if allow_unreachable:
+        p.add_argument("--allow-unreachable", action="store_true",
+                       help="write NaN and a 'reachable' column for points the robot cannot "
+                       "reach instead of failing")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "errors",
+        help="position error of the robot at points (paper, linear or exact model)",
+        description="Position error of the actual robot driven by the nominal inverse kinematics "
+        "of each point. Input columns pass through, then dx_mm,dy_mm,dz_mm,err_mm (err = |dP|). "
+        "`deltacomp errors --in traj.csv --model paper` is the paper's Figure 8." + _ROBOT_NOTE,
+    )
+    _add_common(p, out="position errors CSV", models=MODELS)
+    _add_plot_options(p, "the total error in x, y, z of all three models against t_s (or the "
+                      "data row): the paper's Figure 8")
+    p.add_argument("--paper-fits", action="store_true",
+                   help="with --plot: also draw the paper's fitted curves of section 5 (dashed; "
+                   "needs a t_s column)")
+    p.set_defaults(func=run_errors)
+
+    p = sub.add_parser(
+        "sensitivity",
+        help="error transfer coefficients K (eq. 13) at points, long format",
+        description="Error transfer coefficients Kq_s (eq. 13): one output row per input row, "
+        "source and chain: the input row's columns, then row,source,chain,kx,ky,kz,unit "
+        "(row = data row number from 1; chain 1-3, or 0 for dd; unit mm/mm or mm/rad)."
+        + _ROBOT_NOTE,
+    )
+    _add_common(p, out="coefficients CSV (long format)", models=LINEAR_MODELS)
+    p.add_argument("--sources", metavar="S[,S...]",
+                   help=f"only these sources (default: all: {','.join(ERROR_SOURCES)})")
+    _add_plot_options(p, "the coefficients of --plot-source in x, y, z for the paper and the "
+                      "linear model against t_s (or the data row): the paper's Figures 6 (da) "
+                      "and 7 (dtheta)")
+    p.add_argument("--plot-source", default="dtheta", metavar="S",
+                   help=f"per-chain source drawn by --plot (default dtheta; one of "
+                   f"{', '.join(PER_CHAIN_SOURCES)})")
+    p.set_defaults(func=run_sensitivity)
+
+    p = sub.add_parser(
+        "sources",
+        help="rank the error sources by their share of the total error at points",
+        description="Contribution of each error source to the position error along the points "
+        "and its share of the total (sum over the points of contribution . total over the sum "
+        "of |total|^2; negative = compensating), ranked by |share|. For the exact model a "
+        "contribution is one source switched on alone (--method on) or the drop when it alone "
+        "is switched off (--method off); what no source owns is the interaction." + _ROBOT_NOTE,
+    )
+    _add_common(p, out=None, models=MODELS, allow_unreachable=False)
+    p.add_argument("--method", default="on", metavar="|".join(EXACT_METHODS),
+                   help="exact model only: one-at-a-time contribution, on or off (default on)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=run_sources, allow_unreachable=False)
+
+    p = sub.add_parser(
+        "clearance",
+        help="worst-case position error from joint clearance, next to the paper's equivalence",
+        description="Largest position error over all directions of the joint clearances (linear "
+        "closed-loop model): the base revolute joints displaced in their plane by up to their "
+        "radius, the driven arms' ball joints (both ends) displaced in 3-D. Input columns pass "
+        "through, then worst_err_mm, worst_dx_mm, worst_dy_mm, worst_dz_mm (each direction's "
+        "own worst), revolute_err_mm, spherical_err_mm (one kind alone), and the paper's length "
+        "equivalence Re -> da, rho -> dc: paper_equiv_err_mm (paper model), linear_equiv_err_mm "
+        "(closed-loop model)." + _ROBOT_NOTE,
+    )
+    _add_common(p, out="clearance CSV", models=None)
+    p.add_argument("--revolute-mm", type=float, nargs="+", metavar="R",
+                   help="revolute clearance radius, one value or one per chain (default |Re| of "
+                   "the robot)")
+    p.add_argument("--spherical-mm", type=float, nargs="+", metavar="R",
+                   help="spherical clearance radius of each ball joint, one value or one per "
+                   "chain (default |rho| of the robot)")
+    p.add_argument("--spherical-ends", type=int, choices=(1, 2), default=2,
+                   help="clearing ball joints along each driven arm (default 2: both ends)")
+    p.set_defaults(func=run_clearance)
+
+
+def _add_plot_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--plot", metavar="FILE.png",
+                   help=f"also save a figure: {what} (.png also writes .svg)")
+
+
+# ============================================================================ helpers
+def _plot_path(args: argparse.Namespace) -> Path | None:
+    """The validated ``--plot`` path (checked before anything is computed or written)."""
+    if not getattr(args, "plot", None):
+        return None
+    p = Path(args.plot)
+    if p.suffix.lower() not in _PLOT_SUFFIXES:
+        raise DeltaCompError(f"--plot {p}: expected a file ending in {', '.join(_PLOT_SUFFIXES)}")
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        raise DeltaCompError(f"--plot {p}: the output folder {folder} does not exist")
+    return p
+
+
+def _time_axis(table: CsvTable) -> tuple[NDArray[np.float64], str]:
+    if table.has("t_s"):
+        return table.floats(["t_s"])[:, 0], "t (s)"
+    return np.arange(1, len(table) + 1, dtype=float), "data row"
+
+
+def _reachable(robot: DeltaRobot, table: CsvTable, pts: NDArray, args, *, forward: bool) -> NDArray:
+    """Mask of usable rows; without ``--allow-unreachable`` an error naming the rows.
+
+    A row is usable when the nominal robot reaches the point (as in ``ik``) and, with
+    ``forward``, when the actual robot driven by those angles has a forward solution.
+    """
+    res = robot.nominal().solve_inverse(pts)
+    ok = res.reachable
+    if not ok.all() and not args.allow_unreachable:
+        raise unreachable_rows_error(table, ~ok, pts, res.reason, what="point")
+    if forward:
+        fw = robot.solve_forward(np.where(ok[:, None], res.theta, 0.0))
+        bad = ok & ~fw.reachable
+        if bad.any() and not args.allow_unreachable:
+            raise unreachable_rows_error(
+                table, bad, pts, fw.reason,
+                what="point (the actual robot driven by the nominal angles)")
+        ok = ok & fw.reachable
+    return ok
+
+
+def _singular_rows(table: CsvTable, exc: SingularPoseError) -> DeltaCompError:
+    rows = ", ".join(table.where(int(i[0])) for i in exc.indices)
+    return SingularPoseError(f"{exc.count} row(s) at a parallel-singular pose (driven arms "
+                             f"coplanar): {rows}; no output written", indices=exc.indices,
+                             count=exc.count)
+
+
+def _with_reachable(args, names: list[str], arrays: list, ok: NDArray) -> None:
+    if args.allow_unreachable:
+        names.append("reachable")
+        arrays.append(np.where(ok, "true", "false"))
+
+
+def _errors_at(robot: DeltaRobot, pts: NDArray, ok: NDArray, model: str, table: CsvTable) -> NDArray:
+    out = np.full(pts.shape, np.nan)
+    if ok.any():
+        try:
+            out[ok] = position_error(robot, pts[ok], model)
+        except SingularPoseError as exc:
+            rows = np.flatnonzero(ok)
+            raise _singular_rows(table, SingularPoseError(
+                str(exc), indices=[(int(rows[i[0]]),) for i in exc.indices], count=exc.count)
+            ) from None
+    return out
+
+
+# ============================================================================ errors
+def run_errors(args: argparse.Namespace) -> int:
+    model = check_model(args.model)
+    plot = _plot_path(args)
+    robot = robot_from_args(args)
+    table, pts = read_points(args.inp)
+    if plot and args.paper_fits and not table.has("t_s"):
+        raise DeltaCompError(f"--paper-fits: {table.source} has no t_s column (the fits are "
+                             "functions of the paper's time)")
+    ok = _reachable(robot, table, pts, args, forward=(model == "exact" or plot is not None))
+    dP = _errors_at(robot, pts, ok, model, table)
+    names = ["dx_mm", "dy_mm", "dz_mm", "err_mm"]
+    arrays = [dP[:, 0], dP[:, 1], dP[:, 2], np.linalg.norm(dP, axis=-1)]
+    _with_reachable(args, names, arrays, ok)
+    fig = None
+    if plot:
+        from ..plotting import plot_total_error
+
+        t, label = _time_axis(table)
+        curves = {model: dP}
+        for m in MODELS:
+            if m != model:
+                curves[m] = _errors_at(robot, pts, ok, m, table)
+        fits = {"paper's fit (section 5)": paper_fitted_errors(t)} if args.paper_fits else None
+        fig = _figure(lambda f: plot_total_error(t, curves, fits=fits, fig=f), label)
+    cols, rows = columns_from_arrays(table, names, arrays)
+    write_csv(args.out, cols, rows)
+    _save(fig, plot)
+    return 0
+
+
+def _figure(draw, xlabel: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = draw(plt.figure(figsize=(7, 8)))
+    fig.get_axes()[-1].set_xlabel(xlabel)
+    return fig
+
+
+def _save(fig, plot: Path | None) -> None:
+    if fig is None:
+        return
+    import matplotlib.pyplot as plt
+
+    from ..plotting import save_figure
+
+    for f in save_figure(fig, plot):
+        print(f"wrote {f}", file=sys.stderr)  # stderr: stdout may be the CSV (--out -)
+    plt.close(fig)
+
+
+# ============================================================================ sensitivity
+def _parse_sources(text: str | None) -> list[str]:
+    if not text:
+        return list(ERROR_SOURCES)
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise DeltaCompError(f"--sources: no source names in {text!r}; valid sources: "
+                             f"{', '.join(ERROR_SOURCES)}")
+    for s in names:
+        check_source(s)
+    return list(dict.fromkeys(names))
+
+
+def run_sensitivity(args: argparse.Namespace) -> int:
+    model = check_model(args.model, LINEAR_MODELS)
+    sources = _parse_sources(args.sources)
+    plot = _plot_path(args)
+    if plot:
+        check_source(args.plot_source, PER_CHAIN_SOURCES)
+    robot = robot_from_args(args)
+    table, pts = read_points(args.inp)
+    ok = _reachable(robot, table, pts, args, forward=False)
+    K = _coefficients(robot, pts, ok, model, table)
+
+    # long format: for each row, each source, each chain (0 for dd)
+    pairs = [(s, 0, 24) if s == "dd" else (s, i + 1, 3 * PER_CHAIN_SOURCES.index(s) + i)
+             for s in sources for i in range(1 if s == "dd" else 3)]
+    n, m = len(table), len(pairs)
+    rows_idx = np.repeat(np.arange(n), m)
+    cols_idx = np.tile([c for _, _, c in pairs], n)
+    long = CsvTable(source=table.source, columns=table.columns,
+                    rows=[table.rows[r] for r in rows_idx], lines=[table.lines[r] for r in rows_idx])
+    k = K[rows_idx, :, cols_idx]  # (n*m, 3)
+    names = ["row", "source", "chain", "kx", "ky", "kz", "unit"]
+    arrays = [
+        rows_idx + 1,
+        np.array([s for s, _, _ in pairs] * n, dtype=object),
+        np.tile([c for _, c, _ in pairs], n),
+        k[:, 0], k[:, 1], k[:, 2],
+        np.array([f"mm/{SOURCE_UNITS[s]}" for s, _, _ in pairs] * n, dtype=object),
+    ]
+    _with_reachable(args, names, arrays, ok[rows_idx])
+    fig = None
+    if plot:
+        from ..plotting import plot_transfer_coefficients
+
+        t, label = _time_axis(table)
+        coeffs = {model: K}
+        for mm in LINEAR_MODELS:
+            if mm != model:
+                coeffs[mm] = _coefficients(robot, pts, ok, mm, table)
+        fig = _figure(lambda f: plot_transfer_coefficients(t, coeffs, args.plot_source, fig=f), label)
+    cols, rows = columns_from_arrays(long, names, arrays)
+    write_csv(args.out, cols, rows)
+    _save(fig, plot)
+    return 0
+
+
+def _coefficients(robot: DeltaRobot, pts: NDArray, ok: NDArray, model: str, table: CsvTable) -> NDArray:
+    try:
+        return transfer_coefficients(robot, pts, model, unreachable="nan")
+    except SingularPoseError as exc:
+        raise _singular_rows(table, exc) from None
+
+
+# ============================================================================ sources
+def run_sources(args: argparse.Namespace) -> int:
+    model = check_model(args.model)
+    if args.method not in EXACT_METHODS:
+        raise DeltaCompError(f"--method: unknown method {args.method!r}; valid methods: "
+                             f"{', '.join(EXACT_METHODS)}")
+    robot = robot_from_args(args)
+    table, pts = read_points(args.inp)
+    _reachable(robot, table, pts, args, forward=(model == "exact"))
+    try:
+        R = rank_sources(robot, pts, model, method=args.method)
+    except SingularPoseError as exc:
+        raise _singular_rows(table, exc) from None
+    if args.json:
+        d = {"robot": str(args.robot), "input": table.source, **R.to_dict()}
+        print(json.dumps(d, indent=2))
+        return 0
+    print(_sources_table(R, str(args.robot), table.source))
+    return 0
+
+
+def _sources_table(R, robot: str, source: str) -> str:
+    how = {"superposition": "columns of K times the errors",
+           "on": "exact, one source switched on at a time",
+           "off": "exact, one source switched off at a time"}[R.method]
+    lines = [
+        f"error sources of {robot} along {R.n_points} point(s) of {source}",
+        f"model {R.model} ({how}); total error |dP|: RMS {R.total_rms_mm:.4f} mm, "
+        f"max {R.total_max_mm:.4f} mm",
+        "",
+        f"{'rank':>4}  {'source':<7} {'unit':<4} {'share_%':>8} {'rms_mm':>9} {'max_mm':>9} "
+        f"{'rms_x_mm':>9} {'rms_y_mm':>9} {'rms_z_mm':>9}",
+    ]
+    for name in R.order:
+        k = R.sources.index(name)
+        lines.append(
+            f"{R.rank(name):>4}  {name:<7} {SOURCE_UNITS[name]:<4} {100 * R.share[k]:>8.3f} "
+            f"{R.rms_mm[k]:>9.5f} {R.max_mm[k]:>9.5f} {R.rms_xyz_mm[k, 0]:>9.5f} "
+            f"{R.rms_xyz_mm[k, 1]:>9.5f} {R.rms_xyz_mm[k, 2]:>9.5f}"
+        )
+    irms = float(np.sqrt(np.mean(np.sum(R.interaction.reshape(-1, 3) ** 2, -1))))
+    lines.append(f"{'':>4}  {'(cross)':<7} {'':<4} {100 * R.interaction_share:>8.3f} {irms:>9.5f}"
+                 "   interaction: total minus the sum of the contributions")
+    k = R.sources.index(R.dominant)
+    lines += ["", f"dominant: {R.dominant} ({100 * R.share[k]:.1f} % of the total error)"]
+    return "\n".join(lines)
+
+
+# ============================================================================ clearance
+def _radius_option(name: str, values: list[float] | None):
+    if values is None:
+        return None
+    if len(values) not in (1, 3):
+        raise DeltaCompError(f"{name}: give one radius or three (one per chain), got {len(values)}")
+    return values[0] if len(values) == 1 else values
+
+
+def run_clearance(args: argparse.Namespace) -> int:
+    rev = _radius_option("--revolute-mm", args.revolute_mm)
+    sph = _radius_option("--spherical-mm", args.spherical_mm)
+    robot = robot_from_args(args)
+    table, pts = read_points(args.inp)
+    ok = _reachable(robot, table, pts, args, forward=False)
+    try:
+        W = clearance_worst_case(robot, pts, revolute_mm=rev, spherical_mm=sph,
+                                 spherical_ends=args.spherical_ends, unreachable="nan")
+    except SingularPoseError as exc:
+        raise _singular_rows(table, exc) from None
+    names = ["worst_err_mm", "worst_dx_mm", "worst_dy_mm", "worst_dz_mm", "revolute_err_mm",
+             "spherical_err_mm", "paper_equiv_err_mm", "linear_equiv_err_mm"]
+    arrays = [W.worst_mm, W.worst_xyz_mm[:, 0], W.worst_xyz_mm[:, 1], W.worst_xyz_mm[:, 2],
+              W.revolute_mm, W.spherical_mm, W.paper_equivalent_mm, W.linear_equivalent_mm]
+    _with_reachable(args, names, arrays, ok)
+    cols, rows = columns_from_arrays(table, names, arrays)
+    write_csv(args.out, cols, rows)
+    return 0
