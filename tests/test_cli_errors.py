@@ -305,3 +305,12 @@ def test_bad_csv_names_row_and_column(tmp_path, capsys):
     assert run("errors", "--in", inp, "--model", "paper", "--out", tmp_path / "o.csv") == 1
     assert "data row 2 (line 3), column 'y_mm'" in capsys.readouterr().err
     assert not (tmp_path / "o.csv").exists()
+
+
+def test_robot_error_values_of_wrong_shape_name_the_key(traj, tmp_path, capsys):
+    inp, _ = traj
+    bad = write(tmp_path, "[errors]\nda_mm = [0.01, 0.02]\n", "bad.toml")
+    assert run("errors", "--robot", bad, "--in", inp, "--model", "paper", "--out", tmp_path / "o.csv") == 1
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and "da_mm" in err and "(2,)" in err
+    assert not (tmp_path / "o.csv").exists()

@@ -220,26 +220,32 @@ def run_errors(args: argparse.Namespace) -> int:
     if plot:
         from ..plotting import plot_total_error
 
-        t, label = _time_axis(table)
-        curves = {model: dP}
-        for m in MODELS:
-            if m != model:
-                curves[m] = _errors_at(robot, pts, ok, m, table)
-        fits = {"paper's fit (section 5)": paper_fitted_errors(t)} if args.paper_fits else None
-        fig = _figure(lambda f: plot_total_error(t, curves, fits=fits, fig=f), label)
+        def draw(t, curves, f):
+            fits = {"paper's fit (section 5)": paper_fitted_errors(t)} if args.paper_fits else None
+            return plot_total_error(t, curves, fits=fits, fig=f)
+
+        fig = _models_figure(table, model, dP, MODELS,
+                             lambda m: _errors_at(robot, pts, ok, m, table), draw)
     cols, rows = columns_from_arrays(table, names, arrays)
     write_csv(args.out, cols, rows)
     _save(fig, plot)
     return 0
 
 
-def _figure(draw, xlabel: str):
+def _models_figure(table: CsvTable, model: str, values: NDArray, models: tuple[str, ...],
+                   compute, draw):
+    """A figure of ``values`` of the chosen ``model`` and, for comparison, of every other of
+    ``models`` (``compute(name)``), drawn by ``draw(t, {name: values}, fig)`` against t_s or
+    the data row."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = draw(plt.figure(figsize=(7, 8)))
+    t, xlabel = _time_axis(table)
+    curves = {model: values}
+    curves.update({m: compute(m) for m in models if m != model})
+    fig = draw(t, curves, plt.figure(figsize=(7, 8)))
     fig.get_axes()[-1].set_xlabel(xlabel)
     return fig
 
@@ -278,7 +284,7 @@ def run_sensitivity(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
     ok = _reachable(robot, table, pts, args, forward=False)
-    K = _coefficients(robot, pts, ok, model, table)
+    K = _coefficients(robot, pts, model, table)
 
     # long format: for each row, each source, each chain (0 for dd)
     pairs = [(s, 0, 24) if s == "dd" else (s, i + 1, 3 * PER_CHAIN_SOURCES.index(s) + i)
@@ -302,19 +308,16 @@ def run_sensitivity(args: argparse.Namespace) -> int:
     if plot:
         from ..plotting import plot_transfer_coefficients
 
-        t, label = _time_axis(table)
-        coeffs = {model: K}
-        for mm in LINEAR_MODELS:
-            if mm != model:
-                coeffs[mm] = _coefficients(robot, pts, ok, mm, table)
-        fig = _figure(lambda f: plot_transfer_coefficients(t, coeffs, args.plot_source, fig=f), label)
+        fig = _models_figure(
+            table, model, K, LINEAR_MODELS, lambda m: _coefficients(robot, pts, m, table),
+            lambda t, coeffs, f: plot_transfer_coefficients(t, coeffs, args.plot_source, fig=f))
     cols, rows = columns_from_arrays(long, names, arrays)
     write_csv(args.out, cols, rows)
     _save(fig, plot)
     return 0
 
 
-def _coefficients(robot: DeltaRobot, pts: NDArray, ok: NDArray, model: str, table: CsvTable) -> NDArray:
+def _coefficients(robot: DeltaRobot, pts: NDArray, model: str, table: CsvTable) -> NDArray:
     try:
         return transfer_coefficients(robot, pts, model, unreachable="nan")
     except SingularPoseError as exc:
