@@ -11,7 +11,8 @@ from numpy.typing import ArrayLike
 from .geometry import DeltaRobot
 from .kinematics import elbow_centres
 
-__all__ = ["plot_frame", "save_figure", "plot_transfer_coefficients", "plot_total_error"]
+__all__ = ["plot_frame", "save_figure", "plot_transfer_coefficients", "plot_total_error",
+           "plot_driving_angles", "plot_displacement", "plot_trajectory_3d"]
 
 
 def _axes3d(ax=None):
@@ -194,4 +195,166 @@ def plot_total_error(t: ArrayLike, errors: dict, *, fits: dict | None = None, fi
     axes[0].legend(fontsize=8, loc="best")
     axes[-1].set_xlabel("t (s)")
     axes[0].set_title("Total position error in x, y, z")
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# Compensation figures (issue 4): driving angle (paper Fig. 9), displacement (Fig. 10),
+# 3-D trajectory (Fig. 11) before and after compensation
+# ---------------------------------------------------------------------------------------------
+
+_CURVE_STYLES = ("-", "--", "-.", ":")
+_CURVE_COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown", "tab:olive")
+_MARKERS = ("o", "s", "^", "D", "v")
+
+
+def _check_curve(kind: str, label: str, arr, shape: tuple[int, ...]):
+    from .exceptions import DeltaCompError
+
+    a = np.asarray(arr, dtype=float)
+    if a.shape != shape:
+        raise DeltaCompError(f"{kind}[{label!r}]: expected shape {shape}, got {a.shape}")
+    return a
+
+
+def plot_driving_angles(t: ArrayLike, theta_before: ArrayLike, after: dict, *,
+                        markers: dict | None = None, fig=None):
+    """Driving angle of each chain against time before and after compensation (paper Fig. 9).
+
+    Parameters
+    ----------
+    t : array_like, (n,), s
+    theta_before : array_like, (n, 3), rad
+        Uncompensated (nominal) commands.
+    after : dict of str to array_like (n, 3), rad
+        Label -> compensated commands.
+    markers : dict of str to (array_like (m,), array_like (m,)), optional
+        Label -> (times s, angles **deg**) drawn as points on every panel, e.g. the paper's
+        published start and end values.
+    fig : matplotlib Figure, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Three panels (chains 1-3), angles in deg.
+    """
+    t = np.asarray(t, dtype=float)
+    shape = t.shape + (3,)
+    fig, axes = _three_panels(fig)
+    curves = {"before compensation (nominal inverse)": theta_before, **after}
+    for m, (label, th) in enumerate(curves.items()):
+        deg = np.degrees(_check_curve("after", label, th, shape))
+        for i, ax in enumerate(axes):
+            ax.plot(t, deg[:, i], _CURVE_STYLES[m % len(_CURVE_STYLES)],
+                    color=_CURVE_COLOURS[m % len(_CURVE_COLOURS)], label=label)
+    for k, (label, (tm, dm)) in enumerate((markers or {}).items()):
+        for ax in axes:
+            ax.plot(np.asarray(tm, float), np.asarray(dm, float), _MARKERS[k % len(_MARKERS)],
+                    color="k", mfc="none", ms=7, label=label)
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(f"θ{i + 1}1 (deg)")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, loc="best")
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title("Driving angle before and after compensation")
+    return fig
+
+
+def plot_displacement(t: ArrayLike, ideal: ArrayLike, curves: dict, *,
+                      markers: dict | None = None, fig=None):
+    """Tool displacement in x, y, z against time, before and after compensation, against the
+    ideal (paper Fig. 10); the bottom row shows each curve minus the ideal.
+
+    Parameters
+    ----------
+    t : array_like, (n,), s
+    ideal : array_like, (n, 3), mm
+        Desired positions.
+    curves : dict of str to array_like (n, 3), mm
+        Label -> tool positions (lines).
+    markers : dict of str to (array_like (m,), array_like (m, 3)), optional
+        Label -> (times s, positions mm) drawn as points, e.g. Appendix A.
+    fig : matplotlib Figure, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        2 x 3 panels: top x, y, z (mm); bottom deviation from the ideal (mm).
+    """
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(t, dtype=float)
+    shape = t.shape + (3,)
+    ideal = _check_curve("ideal", "ideal", ideal, shape)
+    if fig is None:
+        fig = plt.figure(figsize=(13, 7))
+    fig.clear()
+    axes = fig.subplots(2, 3, sharex=True)
+    for q in range(3):
+        axes[0, q].plot(t, ideal[:, q], "-", color="k", lw=2.5, alpha=0.35, label="ideal")
+        axes[1, q].axhline(0.0, color="k", lw=2.5, alpha=0.35)
+    for m, (label, c) in enumerate(curves.items()):
+        c = _check_curve("curves", label, c, shape)
+        st = dict(ls=_CURVE_STYLES[m % len(_CURVE_STYLES)], color=_CURVE_COLOURS[m % len(_CURVE_COLOURS)])
+        for q in range(3):
+            axes[0, q].plot(t, c[:, q], label=label, **st)
+            axes[1, q].plot(t, c[:, q] - ideal[:, q], label=label, **st)
+    for k, (label, (tm, pm)) in enumerate((markers or {}).items()):
+        tm = np.asarray(tm, float)
+        pm = _check_curve("markers", label, pm, tm.shape + (3,))
+        dev = pm - np.stack([np.interp(tm, t, ideal[:, q]) for q in range(3)], axis=-1)
+        for q in range(3):
+            kw = dict(marker=_MARKERS[k % len(_MARKERS)], ls="none", color="k", mfc="none", ms=5,
+                      label=label)
+            axes[0, q].plot(tm, pm[:, q], **kw)
+            axes[1, q].plot(tm, dev[:, q], **kw)
+    for q in range(3):
+        d = "xyz"[q]
+        axes[0, q].set_ylabel(f"{d} (mm)")
+        axes[1, q].set_ylabel(f"{d} - {d}_ideal (mm)")
+        axes[1, q].set_xlabel("t (s)")
+        for r in range(2):
+            axes[r, q].grid(True, alpha=0.3)
+    axes[1, 0].legend(fontsize=7, loc="best")
+    fig.suptitle("Displacement in x, y, z before and after compensation, and the ideal")
+    fig.tight_layout()
+    return fig
+
+
+def plot_trajectory_3d(ideal: ArrayLike, curves: dict, *, markers: dict | None = None, ax=None):
+    """The tool's path in space before and after compensation (paper Fig. 11).
+
+    Drawn with the paper's axes as :func:`plot_frame`: matplotlib's vertical axis shows Y.
+
+    Parameters
+    ----------
+    ideal : array_like, (n, 3), mm
+    curves : dict of str to array_like (n, 3), mm
+    markers : dict of str to array_like (m, 3), mm, optional
+    ax : 3-D Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    ideal = np.asarray(ideal, dtype=float)
+    fig, ax = _axes3d(ax)
+    _check_curve("ideal", "ideal", ideal, ideal.shape[:1] + (3,))
+    ax.plot(ideal[:, 0], ideal[:, 2], ideal[:, 1], "-", color="k", lw=2.5, alpha=0.35, label="ideal")
+    for m, (label, c) in enumerate(curves.items()):
+        c = _check_curve("curves", label, c, ideal.shape)
+        ax.plot(c[:, 0], c[:, 2], c[:, 1], _CURVE_STYLES[m % len(_CURVE_STYLES)],
+                color=_CURVE_COLOURS[m % len(_CURVE_COLOURS)], label=label)
+    for k, (label, pm) in enumerate((markers or {}).items()):
+        pm = np.asarray(pm, dtype=float)
+        _check_curve("markers", label, pm, pm.shape[:1] + (3,))
+        ax.scatter(pm[:, 0], pm[:, 2], pm[:, 1], marker=_MARKERS[k % len(_MARKERS)],
+                   facecolors="none", edgecolors="k", s=18, label=label)
+    ax.set_xlabel("X (mm)")
+    ax.set_ylabel("Z (mm)")
+    ax.set_zlabel("Y (mm, up)")
+    ax.invert_yaxis()
+    ax.view_init(elev=20, azim=-60)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title("Trajectory of the tool in space before and after compensation", fontsize=10)
     return fig

@@ -1,0 +1,116 @@
+"""``deltacomp compensate``: driving angles that put the actual robot's tool on the desired points.
+
+The option handling is split so that other predictors (e.g. a measured error map) can be added:
+:func:`add_predictor_options` declares the options and :func:`predictor_from_args` turns them
+into what :func:`deltacomp.compensation.compensate` accepts.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from ..compensation import COMPENSATION_REASONS, PREDICTORS, CompensationResult, compensate, reached_exact
+from ..error_models import position_error
+from ..exceptions import ConvergenceError, UnreachableError
+from ..geometry import DeltaRobot
+from ..io import CsvTable, columns_from_arrays, write_csv
+from ._common import POINT_COLUMNS, THETA_COLUMNS, add_io_options, add_robot_option, read_points, robot_from_args
+
+NOMINAL_COLUMNS = ["theta1_nominal_deg", "theta2_nominal_deg", "theta3_nominal_deg"]
+OUTPUT_COLUMNS = NOMINAL_COLUMNS + THETA_COLUMNS + [
+    "error_before_mm", "residual_mm", "iterations", "converged"]
+
+
+def add_predictor_options(p: argparse.ArgumentParser) -> None:
+    """``--predictor``, ``--tol-mm``, ``--max-iter``."""
+    p.add_argument(
+        "--predictor", required=True, choices=list(PREDICTORS),
+        help="error predictor of the iterative scheme (paper: eqs. 7-13 as published; linear: "
+        "first-order closed loop; exact: forward kinematics of the actual robot), or direct: the "
+        "actual robot's own inverse kinematics",
+    )
+    p.add_argument("--tol-mm", type=float, default=1e-9, metavar="MM",
+                   help="stop when the predicted residual is below this, mm (default 1e-9)")
+    p.add_argument("--max-iter", type=int, default=50, metavar="N",
+                   help="maximum number of bias updates per point (default 50)")
+
+
+def predictor_from_args(args: argparse.Namespace, robot: DeltaRobot):
+    """The ``predictor`` argument of :func:`compensate` (a name or a callable)."""
+    return args.predictor
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "compensate",
+        help="compensate points: the driving angles to command on the actual robot",
+        description="Read x_mm,y_mm,z_mm and write the driving angles that put the tool of the "
+        "actual robot there (Shang et al. section 4.2: command the nominal inverse of P - dP, "
+        "predict again, until the predicted residual is below --tol-mm). Input columns pass "
+        "through, then " + ",".join(OUTPUT_COLUMNS) + ". theta*_deg is what to command; "
+        "error_before_mm (uncompensated) and residual_mm (compensated) are the distances from the "
+        "desired point evaluated with the exact model of the actual robot, whatever the "
+        "predictor, so they show what a predictor really achieves. A row that does not converge "
+        "or leaves the workspace stops the command with its data row, and nothing is written.",
+    )
+    add_robot_option(p, "paper-table2")
+    add_io_options(p, "points CSV with x_mm,y_mm,z_mm", "compensated angles CSV")
+    add_predictor_options(p)
+    p.add_argument("--allow-failures", action="store_true",
+                   help="write failing rows too (converged=false, NaN where no command exists) "
+                   "and a 'reason' column, instead of failing")
+    p.set_defaults(func=run_compensate)
+
+
+def _failure_error(table: CsvTable, pts: np.ndarray, res: CompensationResult, bad: np.ndarray,
+                   why: dict[int, str], limit: int = 5):
+    rows = np.flatnonzero(bad)
+    parts = []
+    for r in rows[:limit]:
+        v = ", ".join(f"{x:.6g}" for x in pts[r])
+        parts.append(f"{table.where(int(r))}: point ({v}): {why[int(r)]}")
+    msg = (f"{len(rows)} of {len(table)} row(s) not compensated (predictor {res.predictor!r})"
+           + (f" (first {limit} listed)" if len(rows) > limit else "") + ":\n  "
+           + "\n  ".join(parts)
+           + "\n(no output written; --allow-failures writes them with converged=false and a "
+           "'reason' column)")
+    codes = {int(res.reason[r]) for r in rows if res.failed[r]}  # 0: cannot assume the command
+    cls = UnreachableError if codes <= {2, 3, 5} else ConvergenceError
+    return cls(msg)
+
+
+def run_compensate(args: argparse.Namespace) -> int:
+    robot = robot_from_args(args)
+    table, pts = read_points(args.inp)
+    predictor = predictor_from_args(args, robot)
+    res = compensate(robot, pts, predictor, tol=args.tol_mm, max_iter=args.max_iter,
+                     on_failure="report")
+    # what the actual robot really does (exact model), before and after
+    before = position_error(robot, pts, "exact", unreachable="nan")
+    after = reached_exact(robot, np.where(np.isfinite(res.theta), res.theta, 0.0)) - pts
+    after[~np.isfinite(res.theta).all(axis=-1)] = np.nan
+    why = {int(r): COMPENSATION_REASONS[int(res.reason[r])] for r in np.flatnonzero(res.failed)}
+    cannot = res.converged & ~np.isfinite(after).all(axis=-1)
+    for r in np.flatnonzero(cannot):
+        why[int(r)] = "the actual robot cannot assume the compensated command (exact model)"
+    bad = res.failed | cannot
+    if bad.any() and not args.allow_failures:
+        raise _failure_error(table, pts, res, bad, why)
+    nom_deg = np.degrees(res.theta_nominal)
+    cmd_deg = np.degrees(res.theta)
+    arrays = [nom_deg[:, 0], nom_deg[:, 1], nom_deg[:, 2], cmd_deg[:, 0], cmd_deg[:, 1],
+              cmd_deg[:, 2], np.linalg.norm(before, axis=-1), np.linalg.norm(after, axis=-1),
+              res.iterations, np.where(res.converged & ~cannot, "true", "false")]
+    names = list(OUTPUT_COLUMNS)
+    if args.allow_failures:
+        names.append("reason")
+        arrays.append(np.array([why.get(r, "converged") for r in range(len(pts))], dtype=object))
+    cols, rows = columns_from_arrays(table, names, arrays)
+    write_csv(args.out, cols, rows)
+    return 0
+
+
+__all__ = ["register", "run_compensate", "add_predictor_options", "predictor_from_args",
+           "OUTPUT_COLUMNS", "POINT_COLUMNS"]

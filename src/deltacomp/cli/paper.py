@@ -1,0 +1,59 @@
+"""``deltacomp paper``: the paper's numerical example (section 5), everything from one command."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "paper",
+        help="recompute the paper's section 5: figures 6-11, Appendix A, summary, report.html",
+        description="Shang et al. (2019) section 5 on the paper's robot with Table 2's errors: "
+        "transfer coefficients (fig6, fig7), total error and fitted curves (fig8), driving angle, "
+        "displacement and trajectory before and after compensation (fig9-fig11), PNG and SVG; "
+        "appendix_a.csv (the paper's way) and appendix_a_exact.csv (exact model); summary.json; "
+        "and report.html, which sets the paper's published values beside ours. Existing files of "
+        "these names in DIR are replaced, other files are kept; nothing is written on failure.",
+    )
+    p.add_argument("--out", default="deltacomp-paper", metavar="DIR",
+                   help="output folder (default: deltacomp-paper)")
+    p.set_defaults(func=run_paper)
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from ..paper_example import PAPER_FIT, PAPER_ITER, UNCOMP, run_paper_example, write_paper_outputs
+
+    t0 = time.perf_counter()
+    ex = run_paper_example()
+    files = write_paper_outputs(ex, args.out)
+    out = Path(args.out)
+    what = {
+        "fig6": "transfer coefficients of da", "fig7": "transfer coefficients of dtheta",
+        "fig8": "total error and fitted curves", "fig9": "driving angle before/after",
+        "fig10": "displacement before/after vs ideal", "fig11": "3-D trajectory before/after",
+        "appendix_a": "Appendix A, the paper's way (paper model)",
+        "appendix_a_exact": "Appendix A under the exact model",
+        "summary": "summary per model", "report": "self-contained report (open in a browser)",
+    }
+    print(f"deltacomp paper: wrote {len(files)} files into {out}/")
+    for f in files:
+        print(f"  {f}  ({what.get(f.stem, '')})")
+    st = ex.reached_stats()
+    s = ex.summary()
+    print(f"compensated driving angle at t = 0 / 3 s (chain 1): paper model "
+          f"{s['paper']['theta1_compensated_start_deg'][0]:.2f} / "
+          f"{s['paper']['theta1_compensated_end_deg'][0]:.2f} deg, exact "
+          f"{s['exact']['theta1_compensated_start_deg'][0]:.2f} / "
+          f"{s['exact']['theta1_compensated_end_deg'][0]:.2f} deg (paper: 38 / 57.4)")
+    print(f"actual robot, max tool error: uncompensated {st[UNCOMP]['max_3d_mm']:.2f} mm, "
+          f"paper-model compensation {st[PAPER_ITER]['max_3d_mm']:.2f} mm, paper's fitted curves "
+          f"{st[PAPER_FIT]['max_3d_mm']:.2f} mm, exact compensation "
+          f"{s['exact']['residual_after_max_mm']:.1e} mm")
+    print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0

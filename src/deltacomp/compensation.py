@@ -1,0 +1,628 @@
+"""Compensation by the driving angle (Shang et al., sections 4.2 and 5).
+
+A robot driven with the *nominal* inverse kinematics of a desired point ``P`` lands at
+``P + dP``. The paper's scheme (section 4.2) commands the nominal inverse of a biased target
+``Q`` instead, starting with ``Q_1 = P - dP(P)`` and correcting again on the basis of the
+previous step until the predicted residual is small::
+
+    Q_0 = P,   r_k = Q_k + dP(Q_k) - P   (predicted reached point minus desired),
+    Q_{k+1} = Q_k - r_k,                 stop when |r_k| < tol.
+
+``dP`` comes from a *predictor*: one of the error models of :mod:`deltacomp.error_models`
+by name (``'paper'``, ``'linear'``, ``'exact'``), or any callable ``Q (m, 3) -> dP (m, 3)``
+(NaN where it cannot predict), e.g. an interpolated measured error map. ``'direct'`` skips the
+iteration and commands the actual robot's own inverse kinematics (exact in one step when the
+actual parameters are known); the iterative ``'exact'`` scheme converges to the same command.
+
+The curve-fit route of section 5 fits each direction's error against time with a basis of
+polynomial and Fourier terms (:class:`FitBasis`, :func:`fit_errors`; the paper's published
+fits are :func:`published_paper_fit`) and commands the nominal inverse of ``P - fit(t)``
+(eq. 14) in one step (:func:`compensate_with_fit`).
+
+Every point that does not converge, whose desired point or biased target leaves the workspace,
+or whose command the actual robot cannot assume, is flagged in the result (``converged``,
+``reason``, see :data:`COMPENSATION_REASONS`) and, with ``on_failure='raise'`` (the default),
+raises an error naming its index.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence, Union
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .error_models import MODELS, position_error
+from .exceptions import ConvergenceError, DeltaCompError, SingularPoseError, UnreachableError
+from .geometry import DeltaRobot
+from .kinematics import as_batch3, solve_inverse
+
+__all__ = [
+    "PREDICTORS",
+    "COMPENSATION_REASONS",
+    "CompensationResult",
+    "compensate",
+    "reached_exact",
+    "FitBasis",
+    "ErrorFit",
+    "PAPER_BASES",
+    "fit_errors",
+    "published_paper_fit",
+    "compensate_with_fit",
+]
+
+#: Predictor names accepted by :func:`compensate`.
+PREDICTORS: tuple[str, ...] = MODELS + ("direct",)
+
+#: Per-point reason codes of :attr:`CompensationResult.reason`.
+COMPENSATION_REASONS: dict[int, str] = {
+    0: "converged",
+    1: "did not converge: the predicted residual is still >= tol after max_iter iterations",
+    2: "the desired point is outside the nominal robot's workspace (no nominal command)",
+    3: "the biased target left the nominal robot's workspace during the iteration",
+    4: "the predictor cannot predict at the biased target (e.g. the actual robot cannot assume "
+    "the commanded pose)",
+    5: "the actual robot cannot reach the desired point (its own inverse has no solution)",
+}
+_WORKSPACE_REASONS = (2, 3, 5)
+
+Predictor = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+
+@dataclass(frozen=True)
+class CompensationResult:
+    """Result of :func:`compensate` or :func:`compensate_with_fit`; leading shape ``(...)``.
+
+    Attributes
+    ----------
+    points : ndarray, (..., 3), mm
+        Desired tool positions ``P``.
+    theta : ndarray, (..., 3), rad
+        Driving angles to command (NaN where no command exists: reasons 2-5). For a point
+        that did not converge (reason 1) it is the last iterate's command.
+    theta_nominal : ndarray, (..., 3), rad
+        Nominal inverse of ``P`` (the uncompensated command).
+    target : ndarray, (..., 3), mm
+        Biased target ``Q`` whose nominal inverse is ``theta`` (for ``'direct'``, the nominal
+        robot's forward kinematics of ``theta``).
+    error_before : ndarray, (..., 3), mm
+        Predicted error ``dP(P)`` of the uncompensated command.
+    residual : ndarray, (..., 3), mm
+        Predicted residual after compensation: predicted reached point minus ``P``.
+    iterations : ndarray of int, (...)
+        Bias updates made (0: the nominal command already met ``tol``).
+    converged : ndarray of bool, (...)
+        ``|residual| < tol`` and a command exists.
+    reason : ndarray of int8, (...)
+        :data:`COMPENSATION_REASONS` code (0 = converged).
+    predictor : str
+        Name of the predictor.
+    tol : float
+        Tolerance on ``|residual|``, mm (``inf`` for the one-step curve-fit route).
+    """
+
+    points: NDArray[np.float64]
+    theta: NDArray[np.float64]
+    theta_nominal: NDArray[np.float64]
+    target: NDArray[np.float64]
+    error_before: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    iterations: NDArray[np.int64]
+    converged: NDArray[np.bool_]
+    reason: NDArray[np.int8]
+    predictor: str
+    tol: float
+
+    @property
+    def error_before_norm(self) -> NDArray[np.float64]:
+        """``|error_before|`` (...), mm."""
+        return np.linalg.norm(self.error_before, axis=-1)
+
+    @property
+    def residual_norm(self) -> NDArray[np.float64]:
+        """``|residual|`` (...), mm."""
+        return np.linalg.norm(self.residual, axis=-1)
+
+    @property
+    def failed(self) -> NDArray[np.bool_]:
+        """``~converged`` (...)."""
+        return ~self.converged
+
+    def failures(self, limit: int | None = None) -> list[tuple[tuple[int, ...], int, str]]:
+        """``(index, code, text)`` of the failing points in C order (at most ``limit``)."""
+        idx = np.argwhere(self.failed)
+        if limit is not None:
+            idx = idx[:limit]
+        out = []
+        for row in idx:
+            ix = tuple(int(v) for v in row)
+            code = int(self.reason[ix])
+            out.append((ix, code, COMPENSATION_REASONS[code]))
+        return out
+
+    def raise_if_failed(self, *, limit: int = 5) -> None:
+        """Raise for failing points, naming the first ``limit`` indices, points and reasons.
+
+        :class:`~deltacomp.UnreachableError` when every failure is a workspace failure
+        (reasons 2, 3, 5), else :class:`~deltacomp.ConvergenceError`.
+        """
+        count = int(self.failed.sum())
+        if not count:
+            return
+        fails = self.failures(limit)
+        parts = []
+        for ix, code, text in fails:
+            p = ", ".join(f"{v:.6g}" for v in self.points[ix])
+            parts.append(f"index {ix}: point ({p}) mm: {text} (|residual| "
+                         f"{self.residual_norm[ix]:.3g} mm after {int(self.iterations[ix])} "
+                         "iteration(s))" if code == 1 else f"index {ix}: point ({p}) mm: {text}")
+        total = int(self.converged.size)
+        msg = (f"{count} of {total} point(s) not compensated (predictor {self.predictor!r}, tol "
+               f"{self.tol:g} mm); first: " + " | ".join(parts))
+        codes = set(int(c) for c in np.unique(self.reason[self.failed]))
+        if codes <= set(_WORKSPACE_REASONS):
+            raise UnreachableError(msg, indices=[f[0] for f in fails],
+                                   reasons=[f[2] for f in fails], count=count)
+        err = ConvergenceError(msg)
+        err.indices = [f[0] for f in fails]  # type: ignore[attr-defined]
+        err.count = count  # type: ignore[attr-defined]
+        raise err
+
+
+# --------------------------------------------------------------------------- helpers
+def _check_on_failure(on_failure: str) -> None:
+    if on_failure not in ("raise", "report"):
+        raise DeltaCompError(f"on_failure: expected 'raise' or 'report', got {on_failure!r}")
+
+
+def _check_tol(tol: float, max_iter: int) -> tuple[float, int]:
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        raise DeltaCompError(f"tol: expected a positive number of mm, got {tol!r}") from None
+    if not (math.isfinite(tol) and tol > 0):
+        raise DeltaCompError(f"tol: must be a positive finite number of mm, got {tol}")
+    if isinstance(max_iter, bool) or int(max_iter) != max_iter or max_iter < 0:
+        raise DeltaCompError(f"max_iter: must be an integer >= 0, got {max_iter!r}")
+    return tol, int(max_iter)
+
+
+def _model_predictor(robot: DeltaRobot, model: str) -> Predictor:
+    def predict(q: NDArray[np.float64]) -> NDArray[np.float64]:
+        return position_error(robot, q, model, unreachable="nan")
+
+    predict.__name__ = model
+    return predict
+
+
+def _predict(predictor: Predictor, q: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray:
+    """Predictor on the subset ``q = Q[idx]``; singular poses are re-raised with the indices
+    of the whole batch."""
+    try:
+        out = np.asarray(predictor(q), dtype=float)
+    except SingularPoseError as exc:
+        sub = [int(i[0]) if isinstance(i, tuple) else int(i) for i in exc.indices]
+        orig = [(int(idx[k]),) for k in sub if 0 <= k < len(idx)]
+        raise SingularPoseError(
+            f"the predictor met {exc.count} parallel-singular pose(s) at biased targets; first "
+            f"(flattened) indices: {orig}",
+            indices=orig,
+            count=exc.count,
+        ) from None
+    if out.shape != q.shape:
+        raise DeltaCompError(f"predictor: expected an output of shape {q.shape}, got {out.shape}")
+    return out
+
+
+def reached_exact(robot: DeltaRobot, theta: ArrayLike) -> NDArray[np.float64]:
+    """Where the actual ``robot`` puts its tool for commanded ``theta`` (exact forward
+    kinematics), ``(..., 3)`` mm, NaN where it cannot assume the pose or ``theta`` is NaN."""
+    th = as_batch3(theta, "theta")
+    return robot.solve_forward(th).points
+
+
+# --------------------------------------------------------------------------- iterative scheme
+def compensate(
+    robot: DeltaRobot,
+    points: ArrayLike,
+    predictor: Union[str, Predictor] = "exact",
+    *,
+    tol: float = 1e-9,
+    max_iter: int = 50,
+    on_failure: str = "raise",
+) -> CompensationResult:
+    """Driving angles that put the tool of the actual ``robot`` at ``points``.
+
+    Parameters
+    ----------
+    robot : DeltaRobot
+        The actual robot (nominal geometry plus errors); commands are nominal inverses.
+    points : array_like, (..., 3), mm
+        Desired tool positions.
+    predictor : {'paper', 'linear', 'exact', 'direct'} or callable
+        Error model used to predict ``dP`` (section 4.2's scheme), ``'direct'`` for the
+        actual robot's own inverse, or a callable ``Q (m, 3) mm -> dP (m, 3) mm`` evaluated
+        pointwise (NaN where it cannot predict).
+    tol : float
+        Stop when the predicted residual ``|r| < tol`` mm (default 1e-9).
+    max_iter : int
+        Maximum number of bias updates per point (default 50).
+    on_failure : {'raise', 'report'}
+        ``'raise'`` (default): raise naming the failing indices (see
+        :meth:`CompensationResult.raise_if_failed`); ``'report'``: return them flagged.
+
+    Returns
+    -------
+    CompensationResult
+
+    Notes
+    -----
+    Batched: each iteration evaluates the predictor once on all still active points; points
+    drop out as they converge or fail. The fixed-point map ``Q -> P - dP(Q)`` contracts by
+    about ``|d dP / dQ|`` (about 0.03 per iteration for Table 2's errors), so ``exact`` and
+    ``paper`` reach 1e-9 mm in about 7 iterations on the paper's example.
+    """
+    _check_on_failure(on_failure)
+    tol, max_iter = _check_tol(tol, max_iter)
+    if isinstance(predictor, str):
+        if predictor not in PREDICTORS:
+            raise DeltaCompError(
+                f"unknown predictor {predictor!r}; valid predictors: {', '.join(PREDICTORS)}"
+            )
+        name = predictor
+    elif callable(predictor):
+        name = getattr(predictor, "__name__", "custom")
+    else:
+        raise DeltaCompError(f"predictor: expected a name or a callable, got {predictor!r}")
+
+    P = as_batch3(points, "points")
+    shape = P.shape[:-1]
+    Pf = P.reshape(-1, 3)
+    n = Pf.shape[0]
+    nominal = robot.nominal()
+    nom_chains = nominal.chains()
+    inv0 = solve_inverse(Pf, nom_chains)
+    theta_nom = inv0.theta
+    reason = np.zeros(n, dtype=np.int8)
+    reason[~inv0.reachable] = 2
+    iterations = np.zeros(n, dtype=np.int64)
+
+    if name == "direct":
+        err0 = position_error(robot, Pf, "exact", unreachable="nan")
+        inv_act = robot.solve_inverse(Pf)
+        theta = inv_act.theta.copy()
+        reason[(reason == 0) & ~inv_act.reachable] = 5
+        fw = robot.solve_forward(np.where(inv_act.reachable[:, None], theta, 0.0))
+        reason[(reason == 0) & ~fw.reachable] = 5
+        theta[reason != 0] = np.nan
+        residual = np.where((reason == 0)[:, None], fw.points - Pf, np.nan)
+        iterations[reason == 0] = 1
+        target = nominal.solve_forward(np.where((reason == 0)[:, None], theta, 0.0)).points
+        target[reason != 0] = np.nan
+    else:
+        pred = _model_predictor(robot, name) if isinstance(predictor, str) else predictor
+        Q = Pf.copy()
+        r = np.full((n, 3), np.nan)
+        ok = np.flatnonzero(reason == 0)
+        r[ok] = _predict(pred, Pf[ok], ok)
+        bad0 = ok[~np.isfinite(r[ok]).all(axis=-1)]
+        reason[bad0] = 4
+        err0 = r.copy()
+        active = (reason == 0) & ~(np.linalg.norm(np.nan_to_num(r, nan=np.inf), axis=-1) < tol)
+        for k in range(1, max_iter + 1):
+            idx = np.flatnonzero(active)
+            if idx.size == 0:
+                break
+            Q[idx] = Q[idx] - r[idx]
+            r_new = Q[idx] + _predict(pred, Q[idx], idx) - Pf[idx]
+            finite = np.isfinite(r_new).all(axis=-1)
+            if not finite.all():
+                lost = idx[~finite]
+                in_ws = solve_inverse(Q[lost], nom_chains).reachable
+                reason[lost] = np.where(in_ws, 4, 3)
+            r[idx] = r_new
+            iterations[idx] = k
+            active[idx] = finite & ~(np.linalg.norm(r_new, axis=-1) < tol)
+        reason[active] = 1
+        cmd = solve_inverse(Q, nom_chains)
+        reason[np.isin(reason, (0, 1)) & ~cmd.reachable] = 3  # only with a custom predictor
+        theta = cmd.theta.copy()
+        theta[np.isin(reason, (2, 3, 4))] = np.nan
+        target = np.where(np.isin(reason, (2, 3, 4))[:, None], np.nan, Q)
+        residual = r
+
+    converged = reason == 0
+    res = CompensationResult(
+        points=P,
+        theta=theta.reshape(shape + (3,)),
+        theta_nominal=theta_nom.reshape(shape + (3,)),
+        target=target.reshape(shape + (3,)),
+        error_before=err0.reshape(shape + (3,)),
+        residual=residual.reshape(shape + (3,)),
+        iterations=iterations.reshape(shape),
+        converged=converged.reshape(shape),
+        reason=reason.reshape(shape),
+        predictor=name,
+        tol=tol,
+    )
+    if on_failure == "raise":
+        res.raise_if_failed()
+    return res
+
+
+# --------------------------------------------------------------------------- curve fits
+@dataclass(frozen=True)
+class FitBasis:
+    """Basis for fitting one direction's error against time ``t`` (s).
+
+    Terms: ``1, t, ..., t**degree`` (none if ``degree < 0``), then
+    ``sin(k w t), cos(k w t)`` for ``k = 1..harmonics`` with ``w = 2 pi / period_s``.
+
+    The paper's choices (section 5): x ``FitBasis(2)`` (quadratic), y ``FitBasis(1)`` (line),
+    z ``FitBasis(2, 1)`` (a sinusoid of period 3 s plus a quadratic; the paper's own curve has
+    no linear term, this basis allows one).
+    """
+
+    degree: int = 2
+    harmonics: int = 0
+    period_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("degree", "harmonics"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v:
+                raise DeltaCompError(f"FitBasis.{name}: expected an integer, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        if self.degree < -1:
+            raise DeltaCompError(f"FitBasis.degree: must be >= -1 (-1: no polynomial), got {self.degree}")
+        if self.harmonics < 0:
+            raise DeltaCompError(f"FitBasis.harmonics: must be >= 0, got {self.harmonics}")
+        p = float(self.period_s)
+        if not (math.isfinite(p) and p > 0):
+            raise DeltaCompError(f"FitBasis.period_s: must be a positive number of s, got {p}")
+        object.__setattr__(self, "period_s", p)
+        if self.n_terms == 0:
+            raise DeltaCompError("FitBasis: no terms (degree -1 and no harmonics)")
+
+    @classmethod
+    def polynomial(cls, degree: int) -> "FitBasis":
+        """``1, t, ..., t**degree``."""
+        return cls(degree=degree, harmonics=0)
+
+    @classmethod
+    def fourier(cls, harmonics: int, period_s: float = 3.0) -> "FitBasis":
+        """``1, sin(k w t), cos(k w t)``, ``k = 1..harmonics``."""
+        return cls(degree=0, harmonics=harmonics, period_s=period_s)
+
+    @property
+    def n_terms(self) -> int:
+        return self.degree + 1 + 2 * self.harmonics
+
+    def term_names(self) -> list[str]:
+        """E.g. ``['1', 't', 't^2', 'sin(2pi*1*t/3)', 'cos(2pi*1*t/3)']``."""
+        names = ["1" if k == 0 else ("t" if k == 1 else f"t^{k}") for k in range(self.degree + 1)]
+        for k in range(1, self.harmonics + 1):
+            names += [f"sin(2pi*{k}*t/{self.period_s:g})", f"cos(2pi*{k}*t/{self.period_s:g})"]
+        return names
+
+    def design(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Design matrix ``(..., n_terms)`` at times ``t_s (...)``."""
+        t = np.asarray(t_s, dtype=float)
+        cols = [t**k for k in range(self.degree + 1)]
+        w = 2.0 * np.pi / self.period_s
+        for k in range(1, self.harmonics + 1):
+            cols += [np.sin(k * w * t), np.cos(k * w * t)]
+        return np.stack(cols, axis=-1)
+
+
+#: The paper's bases for x, y, z (section 5).
+PAPER_BASES: tuple[FitBasis, FitBasis, FitBasis] = (FitBasis(2), FitBasis(1), FitBasis(2, 1))
+
+
+@dataclass(frozen=True)
+class ErrorFit:
+    """Fitted error curves ``dx(t), dy(t), dz(t)`` (mm), one basis per direction.
+
+    Attributes
+    ----------
+    bases : tuple of 3 FitBasis
+    coefficients : tuple of 3 ndarray
+        Coefficients of each direction, in the order of its basis' :meth:`~FitBasis.term_names`.
+    label : str
+        Where the curves come from, for legends.
+    t_s : ndarray, (n,), s
+        Times of the data the fit is compared with (may be empty).
+    data : ndarray, (n, 3), mm
+        Error data at ``t_s`` (may be empty).
+    """
+
+    bases: tuple[FitBasis, FitBasis, FitBasis]
+    coefficients: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    label: str = "fit"
+    t_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    data: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def __post_init__(self) -> None:
+        if len(self.bases) != 3 or len(self.coefficients) != 3:
+            raise DeltaCompError("ErrorFit: expected 3 bases and 3 coefficient vectors (x, y, z)")
+        coefs = []
+        for q, (b, c) in enumerate(zip(self.bases, self.coefficients)):
+            c = np.asarray(c, dtype=float)
+            if c.shape != (b.n_terms,):
+                raise DeltaCompError(
+                    f"ErrorFit: coefficients of {'xyz'[q]}: expected shape ({b.n_terms},), got {c.shape}"
+                )
+            coefs.append(c)
+        object.__setattr__(self, "coefficients", tuple(coefs))
+        t = np.asarray(self.t_s, dtype=float)
+        d = np.asarray(self.data, dtype=float)
+        if d.shape != t.shape + (3,) or t.ndim != 1:
+            raise DeltaCompError(f"ErrorFit: data: expected shape (n, 3) with t_s (n,), got "
+                                 f"{d.shape} and {t.shape}")
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "data", d)
+
+    def evaluate(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Fitted error ``(..., 3)`` mm at times ``t_s (...)``."""
+        return np.stack([b.design(t_s) @ c for b, c in zip(self.bases, self.coefficients)], axis=-1)
+
+    def with_data(self, t_s: ArrayLike, data: ArrayLike) -> "ErrorFit":
+        """The same curves compared with other data."""
+        return ErrorFit(self.bases, self.coefficients, self.label, np.asarray(t_s, float),
+                        np.asarray(data, float))
+
+    @property
+    def residual(self) -> NDArray[np.float64]:
+        """Fit minus data ``(n, 3)`` mm at ``t_s``."""
+        return self.evaluate(self.t_s) - self.data
+
+    @property
+    def residual_rms(self) -> NDArray[np.float64]:
+        """RMS of :attr:`residual` per direction ``(3,)`` mm (NaN without data)."""
+        if self.t_s.size == 0:
+            return np.full(3, np.nan)
+        return np.sqrt(np.mean(self.residual**2, axis=0))
+
+    @property
+    def residual_max(self) -> NDArray[np.float64]:
+        """Largest ``|residual|`` per direction ``(3,)`` mm (NaN without data)."""
+        if self.t_s.size == 0:
+            return np.full(3, np.nan)
+        return np.max(np.abs(self.residual), axis=0)
+
+    def describe(self) -> list[str]:
+        """One human-readable equation per direction, e.g. ``'dx = -1.526 + 6.66 t - 2.22 t^2'``."""
+        out = []
+        for q, (b, c) in enumerate(zip(self.bases, self.coefficients)):
+            terms = " ".join(
+                f"{'-' if v < 0 else '+'} {abs(v):.4g}{'' if nm == '1' else ' ' + nm}"
+                for v, nm in zip(c, b.term_names())
+            )
+            out.append(f"d{'xyz'[q]} = {terms.lstrip('+ ')}")
+        return out
+
+
+def fit_errors(
+    t_s: ArrayLike,
+    errors: ArrayLike,
+    bases: Sequence[FitBasis] = PAPER_BASES,
+    *,
+    label: str = "fit",
+) -> ErrorFit:
+    """Least-squares fit of each direction's error against time.
+
+    Parameters
+    ----------
+    t_s : array_like, (n,), s
+    errors : array_like, (n, 3), mm
+        E.g. :func:`~deltacomp.error_models.position_error` along a trajectory.
+    bases : 3 FitBasis or one FitBasis for all directions
+        Default: the paper's (:data:`PAPER_BASES`).
+
+    Returns
+    -------
+    ErrorFit
+        With the data attached, so :attr:`ErrorFit.residual_rms` and ``residual_max`` are the
+        fit residuals.
+    """
+    t = np.asarray(t_s, dtype=float)
+    e = np.asarray(errors, dtype=float)
+    if t.ndim != 1 or e.shape != t.shape + (3,):
+        raise DeltaCompError(f"fit_errors: expected t_s (n,) and errors (n, 3), got {t.shape} "
+                             f"and {e.shape}")
+    if isinstance(bases, FitBasis):
+        bases = (bases,) * 3
+    bases = tuple(bases)
+    if len(bases) != 3 or not all(isinstance(b, FitBasis) for b in bases):
+        raise DeltaCompError("fit_errors: bases must be one FitBasis or three (x, y, z)")
+    if not (np.isfinite(t).all() and np.isfinite(e).all()):
+        raise DeltaCompError("fit_errors: times and errors must be finite")
+    coefs = []
+    for q, b in enumerate(bases):
+        A = b.design(t)
+        rank = np.linalg.matrix_rank(A)
+        if rank < b.n_terms:
+            raise DeltaCompError(
+                f"fit_errors: {'xyz'[q]}: {b.n_terms} basis terms {b.term_names()} but the "
+                f"{len(t)} sample times only determine {rank} (need more distinct times)"
+            )
+        coefs.append(np.linalg.lstsq(A, e[:, q], rcond=None)[0])
+    return ErrorFit(bases, tuple(coefs), label, t, e)  # type: ignore[arg-type]
+
+
+def published_paper_fit() -> ErrorFit:
+    """The paper's fitted error curves of section 5 (mm, t in s)::
+
+        dx = -2.22 (t - 0.25)(t - 2.75)
+        dy = t - 9.35
+        dz = -1.5 sin(2 pi t / 3 + pi / 18) + 0.1 t^2 + 0.03
+
+    (the paper prints ``x`` for ``t`` in the first), expanded in :data:`PAPER_BASES`.
+    """
+    cx = -2.22 * np.array([0.25 * 2.75, -(0.25 + 2.75), 1.0])
+    cy = np.array([-9.35, 1.0])
+    ph = np.pi / 18.0
+    cz = np.array([0.03, 0.0, 0.1, -1.5 * np.cos(ph), -1.5 * np.sin(ph)])
+    return ErrorFit(PAPER_BASES, (cx, cy, cz), "paper's published fit (section 5)")
+
+
+def compensate_with_fit(
+    robot: DeltaRobot,
+    points: ArrayLike,
+    t_s: ArrayLike,
+    fit: ErrorFit,
+    *,
+    on_failure: str = "raise",
+) -> CompensationResult:
+    """The paper's curve-fit route (section 5, eq. 14): command the nominal inverse of
+    ``P - fit(t)`` in one step.
+
+    Parameters
+    ----------
+    robot : DeltaRobot
+        The actual robot (only its nominal geometry is used to compute commands).
+    points : array_like, (..., 3), mm
+    t_s : array_like, (...), s
+        Time of each point.
+    fit : ErrorFit
+
+    Returns
+    -------
+    CompensationResult
+        ``predictor`` is the fit's label; ``error_before`` is ``fit(t)``; ``residual`` is the
+        residual the fitted curve itself predicts, which is zero by construction (a curve of
+        time cannot see the bias): evaluate the command with a model (e.g.
+        :func:`reached_exact`) to see what it achieves. ``iterations`` is 1.
+    """
+    _check_on_failure(on_failure)
+    P = as_batch3(points, "points")
+    t = np.asarray(t_s, dtype=float)
+    if t.shape != P.shape[:-1]:
+        raise DeltaCompError(f"t_s: expected shape {P.shape[:-1]} (one time per point), got {t.shape}")
+    nominal = robot.nominal()
+    inv0 = nominal.solve_inverse(P)
+    e = fit.evaluate(t)
+    Q = P - e
+    cmd = nominal.solve_inverse(Q)
+    reason = np.zeros(P.shape[:-1], dtype=np.int8)
+    reason[~cmd.reachable] = 3
+    reason[~inv0.reachable] = 2
+    ok = reason == 0
+    res = CompensationResult(
+        points=P,
+        theta=np.where(ok[..., None], cmd.theta, np.nan),
+        theta_nominal=inv0.theta,
+        target=np.where(ok[..., None], Q, np.nan),
+        error_before=e,
+        residual=np.where(ok[..., None], 0.0, np.nan),
+        iterations=np.ones(P.shape[:-1], dtype=np.int64),
+        converged=ok,
+        reason=reason,
+        predictor=fit.label,
+        tol=math.inf,
+    )
+    if on_failure == "raise":
+        res.raise_if_failed()
+    return res
