@@ -35,6 +35,16 @@ from .kinematics import (
 )
 from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
 from .trajectory import paper_trajectory, paper_times
+from .compensation import (
+    PREDICTORS,
+    CompensationResult,
+    ErrorFit,
+    FitBasis,
+    compensate,
+    compensate_with_fit,
+    fit_errors,
+    published_paper_fit,
+)
 
 __version__ = "0.1.0"
 
@@ -68,4 +78,12 @@ __all__ = [
     "solve_forward",
     "solve_inverse",
     "transfer_coefficients",
+    "PREDICTORS",
+    "CompensationResult",
+    "ErrorFit",
+    "FitBasis",
+    "compensate",
+    "compensate_with_fit",
+    "fit_errors",
+    "published_paper_fit",
 ]
