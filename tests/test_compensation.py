@@ -28,11 +28,12 @@ def table2_size_robot(rng: np.random.Generator) -> dc.DeltaRobot:
 
 
 # --------------------------------------------------------------------------- the numbers
+@pytest.mark.parametrize("tol", [1e-6, 1e-9])
 @pytest.mark.parametrize("predictor", ["paper", "exact"])
-def test_paper_example_converges(table2, trajectory, predictor):
-    res = compensate(table2, trajectory, predictor)
+def test_paper_example_converges(table2, trajectory, predictor, tol):
+    res = compensate(table2, trajectory, predictor, tol=tol)
     assert res.converged.all() and (res.reason == 0).all()
-    assert res.residual_norm.max() <= 1e-6
+    assert res.residual_norm.max() < tol
     assert res.iterations.max() <= 10 and res.iterations.min() >= 1
     # the residual is what the predictor predicts at the biased target
     pred = res.target + dc.position_error(table2, res.target, predictor) - trajectory
@@ -47,7 +48,7 @@ def test_random_robots_converge(seed):
     robot = table2_size_robot(rng)
     pts = random_workspace_points(rng, 16)
     for predictor in ("paper", "exact"):
-        res = compensate(robot, pts, predictor)
+        res = compensate(robot, pts, predictor, tol=1e-6)
         assert res.residual_norm.max() <= 1e-6, predictor
         assert res.iterations.max() <= 10, predictor
     # the exact scheme really puts the tool there

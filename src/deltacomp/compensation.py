@@ -88,7 +88,8 @@ class CompensationResult:
         Biased target ``Q`` whose nominal inverse is ``theta`` (for ``'direct'``, the nominal
         robot's forward kinematics of ``theta``).
     error_before : ndarray, (..., 3), mm
-        Predicted error ``dP(P)`` of the uncompensated command.
+        Predicted error ``dP(P)`` of the uncompensated command (for ``'direct'``: the exact
+        model's).
     residual : ndarray, (..., 3), mm
         Predicted residual after compensation: predicted reached point minus ``P``.
     iterations : ndarray of int, (...)
@@ -261,8 +262,9 @@ def compensate(
     -----
     Batched: each iteration evaluates the predictor once on all still active points; points
     drop out as they converge or fail. The fixed-point map ``Q -> P - dP(Q)`` contracts by
-    about ``|d dP / dQ|`` (about 0.03 per iteration for Table 2's errors), so ``exact`` and
-    ``paper`` reach 1e-9 mm in about 7 iterations on the paper's example.
+    about ``|d dP / dQ|`` (about 0.03 per iteration for the exact model with Table 2's
+    errors): on the paper's example ``exact`` and ``linear`` reach 1e-9 mm in 7 iterations,
+    ``paper`` in 9.
     """
     _check_on_failure(on_failure)
     tol, max_iter = _check_tol(tol, max_iter)

@@ -36,7 +36,6 @@ from .compensation import (
     compensate_with_fit,
     fit_errors,
     published_paper_fit,
-    reached_exact,
 )
 from .error_models import MODELS, parameter_names, position_error, transfer_coefficients
 from .exceptions import DeltaCompError

@@ -16,7 +16,7 @@ from ..error_models import position_error
 from ..exceptions import ConvergenceError, UnreachableError
 from ..geometry import DeltaRobot
 from ..io import CsvTable, columns_from_arrays, write_csv
-from ._common import POINT_COLUMNS, THETA_COLUMNS, add_io_options, add_robot_option, read_points, robot_from_args
+from ._common import THETA_COLUMNS, add_io_options, add_robot_option, read_points, robot_from_args
 
 NOMINAL_COLUMNS = ["theta1_nominal_deg", "theta2_nominal_deg", "theta3_nominal_deg"]
 OUTPUT_COLUMNS = NOMINAL_COLUMNS + THETA_COLUMNS + [
@@ -113,4 +113,4 @@ def run_compensate(args: argparse.Namespace) -> int:
 
 
 __all__ = ["register", "run_compensate", "add_predictor_options", "predictor_from_args",
-           "OUTPUT_COLUMNS", "POINT_COLUMNS"]
+           "OUTPUT_COLUMNS"]
