@@ -226,6 +226,7 @@ def test_bad_points_shape(table2):
 def test_published_fit_is_the_papers_curves():
     t = np.linspace(0, 3, 31)
     assert np.allclose(published_paper_fit().evaluate(t), paper_fit(t), atol=1e-12)
+    assert np.allclose(published_paper_fit().evaluate(t), dc.error_models.paper_fitted_errors(t), atol=1e-12)
     assert published_paper_fit().evaluate(np.zeros((2, 2))).shape == (2, 2, 3)
 
 

@@ -561,7 +561,9 @@ def published_paper_fit() -> ErrorFit:
         dy = t - 9.35
         dz = -1.5 sin(2 pi t / 3 + pi / 18) + 0.1 t^2 + 0.03
 
-    (the paper prints ``x`` for ``t`` in the first), expanded in :data:`PAPER_BASES`.
+    (the paper prints ``x`` for ``t`` in the first), expanded in :data:`PAPER_BASES` so that
+    they can be compared with fits in the same bases; the same curves as
+    :func:`deltacomp.error_models.paper_fitted_errors`.
     """
     cx = -2.22 * np.array([0.25 * 2.75, -(0.25 + 2.75), 1.0])
     cy = np.array([-9.35, 1.0])
