@@ -176,6 +176,7 @@ def test_failure_leaves_no_output(ex, tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk on fire")
 
+    monkeypatch.setattr(pe, "_figures", _tiny_figures)
     monkeypatch.setattr(pe, "_report_html", boom)
     out = tmp_path / "o"
     with pytest.raises(RuntimeError):
