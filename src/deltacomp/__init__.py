@@ -43,6 +43,16 @@ from .sensitivity import (
     compare_models,
     rank_sources,
 )
+from .compensation import (
+    PREDICTORS,
+    CompensationResult,
+    ErrorFit,
+    FitBasis,
+    compensate,
+    compensate_with_fit,
+    fit_errors,
+    published_paper_fit,
+)
 
 __version__ = "0.1.0"
 
@@ -82,4 +92,12 @@ __all__ = [
     "solve_forward",
     "solve_inverse",
     "transfer_coefficients",
+    "PREDICTORS",
+    "CompensationResult",
+    "ErrorFit",
+    "FitBasis",
+    "compensate",
+    "compensate_with_fit",
+    "fit_errors",
+    "published_paper_fit",
 ]
