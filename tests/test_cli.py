@@ -179,3 +179,16 @@ def test_python_dash_m(tmp_path):
     r = subprocess.run([sys.executable, "-m", "deltacomp", "ik", "--in", str(tmp_path / "x.csv"),
                         "--out", "-"], capture_output=True, text=True)
     assert r.returncode == 1 and "Traceback" not in r.stderr
+
+
+def test_output_file_mode_follows_umask(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        out = tmp_path / "t.csv"
+        assert run("trajectory", "paper", "--out", str(out)) == 0
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o644
