@@ -160,14 +160,11 @@ def test_error_model_batch_shapes(table2, shape):
 def test_paper_fitted_errors_are_appendix_a_before_minus_ideal():
     """Appendix A's 'before compensation' is the ideal path plus the section 5 fits (to the
     table's 4 decimals), so the fits are what the paper's later figures are built on."""
-    from pathlib import Path
-
     from deltacomp.error_models import paper_fitted_errors
+    from deltacomp.paper_example import load_published_appendix_a
 
-    d = np.genfromtxt(Path(__file__).parent / "data" / "appendix_a.csv", delimiter=",", skip_header=2)
-    t = d[:, 0]
-    before = d[:, [1, 4, 7]]
-    ideal = d[:, [3, 6, 9]]
+    pub = load_published_appendix_a()
+    t, before, ideal = pub.t_s, pub.before, pub.ideal
     assert np.allclose(ideal, dc.paper_trajectory(t), atol=6e-5)
     assert np.max(np.abs(before - ideal - paper_fitted_errors(t))) < 6e-5
     assert paper_fitted_errors(0.0) == pytest.approx([-2.22 * 0.25 * 2.75, -9.35,
