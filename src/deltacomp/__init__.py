@@ -35,6 +35,8 @@ from .kinematics import (
 )
 from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
 from .trajectory import paper_trajectory, paper_times
+from .tolerance import MonteCarloResult, SourceTolerance, Tolerances, load_tolerances, run_monte_carlo
+from .workspace import GridSpec, accuracy_map, workspace_map
 
 __version__ = "0.1.0"
 
@@ -57,6 +59,14 @@ __all__ = [
     "ShapeError",
     "SingularPoseError",
     "UnreachableError",
+    "GridSpec",
+    "MonteCarloResult",
+    "SourceTolerance",
+    "Tolerances",
+    "accuracy_map",
+    "load_tolerances",
+    "run_monte_carlo",
+    "workspace_map",
     "conditioning",
     "dh_chain",
     "load_robot",

@@ -84,3 +84,181 @@ def save_figure(fig, path: str | Path, *, svg: bool = True) -> list[Path]:
         fig.savefig(q, bbox_inches="tight")
         out.append(q)
     return out
+
+
+# =========================================================================== tolerance analysis
+# Figures of deltacomp.tolerance and deltacomp.workspace (Monte Carlo results and grid maps).
+__all__ += [
+    "plot_error_histogram",
+    "plot_percentile_bands",
+    "plot_source_shares",
+    "plot_accuracy_map",
+    "plot_conditioning_map",
+]
+
+_QTY_LABEL = {"dx": "|dx|", "dy": "|dy|", "dz": "|dz|", "length": "error length |dP|"}
+
+
+def _axes2d(ax=None, figsize=(7, 4.5)):
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        fig, ax = plt.subplots(figsize=figsize)
+    return ax.figure, ax
+
+
+def plot_error_histogram(result, quantity: str = "length", *, bins: int = 80, ax=None):
+    """Distribution of the error over all sampled robot-points (a density), with the overall
+    percentiles and, if the run had one, the spec.
+
+    The streamed log-binned histogram is regrouped into ``bins`` equal bins from 0 to the
+    maximum (each fine bin is assigned by its centre; fine bins are 0.1 % wide or less).
+    """
+    from .tolerance import QUANTITIES
+
+    q = QUANTITIES.index(quantity)
+    fig, ax = _axes2d(ax)
+    counts = np.asarray(result.overall_counts[q], dtype=float)
+    edges = result.histogram.edges()
+    mx = float(result.overall_max[q])
+    if not np.isfinite(mx) or mx <= 0 or counts.sum() == 0:
+        ax.text(0.5, 0.5, "no error", transform=ax.transAxes, ha="center")
+        return fig
+    centres = 0.5 * (edges[:-1] + np.where(np.isfinite(edges[1:]), edges[1:], edges[:-1]))
+    centres = np.minimum(centres, mx)
+    coarse = np.linspace(0.0, mx, bins + 1)
+    h, _ = np.histogram(centres, bins=coarse, weights=counts)
+    dens = h / (counts.sum() * np.diff(coarse))
+    ax.stairs(dens, coarse, fill=True, alpha=0.6, color="tab:blue", label="Monte Carlo")
+    for lev, val, ls in zip(result.percentile_levels, result.overall_percentiles[q], ("--", "-.", ":")):
+        ax.axvline(val, color="k", ls=ls, lw=1, label=f"p{lev:g} = {val:.4g} mm")
+    rel = getattr(result, "reliability", None)
+    if rel is not None and quantity == "length":
+        ax.axvline(rel.spec_mm, color="tab:red", lw=1.5,
+                   label=f"spec {rel.spec_mm:g} mm: P = {rel.overall_p:.4f}")
+    ax.set_xlabel(f"{_QTY_LABEL[quantity]} (mm)")
+    ax.set_ylabel("probability density (1/mm)")
+    ax.set_title(f"Error distribution over {result.n_samples} sampled robots x "
+                 f"{result.points.shape[0]} points (exact model)", fontsize=9)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def plot_percentile_bands(result, x: ArrayLike | None = None, *, xlabel: str = "point index",
+                          quantity: str = "length", ax=None):
+    """Percentiles of the error along a trajectory (or any point sequence): median, the
+    percentile bands, the maximum, the mean and the linear model's RMS."""
+    from .tolerance import QUANTITIES
+
+    q = QUANTITIES.index(quantity)
+    fig, ax = _axes2d(ax)
+    M = result.points.shape[0]
+    xs = np.arange(M) if x is None else np.asarray(x, dtype=float)
+    pct = result.percentiles[:, q, :]
+    levels = result.percentile_levels
+    order = list(np.argsort(levels))
+    ax.plot(xs, pct[:, order[0]], color="tab:blue", lw=1.5, label=f"p{levels[order[0]]:g}")
+    shades = np.linspace(0.45, 0.2, max(len(order) - 1, 1))
+    for k in range(1, len(order)):
+        lo, hi = order[k - 1], order[k]
+        ax.fill_between(xs, pct[:, lo], pct[:, hi], color="tab:blue", alpha=shades[k - 1], lw=0,
+                        label=f"p{levels[lo]:g} to p{levels[hi]:g}")
+    ax.plot(xs, result.max[:, q], color="tab:red", lw=1, label="max")
+    if quantity == "length":
+        ax.plot(xs, result.mean[:, 3], color="k", lw=1, ls="--", label="mean")
+        ax.plot(xs, result.linear.rms, color="tab:green", lw=1, ls=":", label="linear model RMS")
+        rel = getattr(result, "reliability", None)
+        if rel is not None:
+            ax.axhline(rel.spec_mm, color="tab:red", ls="--", lw=1, label=f"spec {rel.spec_mm:g} mm")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(f"{_QTY_LABEL[quantity]} (mm)")
+    ax.set_ylim(bottom=0)
+    ax.set_title(f"Error percentiles over {result.n_samples} sampled robots", fontsize=9)
+    ax.legend(fontsize=8, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False)
+    return fig
+
+
+def plot_source_shares(result, *, top: int = 12, ax=None):
+    """Share of the error variance of the largest inputs: Monte Carlo first-order indices and
+    the linear model's decomposition."""
+    fig, ax = _axes2d(ax, figsize=(7, 0.35 * top + 1.5))
+    sh = result.shares
+    names = sh.ranking()[:top]
+    idx = [sh.names.index(n) for n in names]
+    y = np.arange(len(idx))[::-1]
+    ax.barh(y + 0.2, np.nan_to_num(sh.mc[idx, 3]), height=0.4, label="Monte Carlo (first order)")
+    ax.barh(y - 0.2, sh.linear[idx, 3], height=0.4, label="linear model")
+    ax.set_yticks(y)
+    ax.set_yticklabels(names)
+    ax.set_xlabel("share of the error variance")
+    ax.set_xscale("log")
+    ax.set_title("Which tolerance to tighten first", fontsize=9)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def _grid_extent(grid):
+    h, v = grid.plane
+    hv, vv = grid.values(h), grid.values(v)
+
+    def ext(a):
+        d = (a[1] - a[0]) / 2 if a.size > 1 else 0.5
+        return a[0] - d, a[-1] + d
+
+    return (*ext(hv), *ext(vv)), f"{h} (mm)", f"{v} (mm)"
+
+
+def _heatmap(ax, grid, values, label, *, cmap="viridis", log=False):
+    import matplotlib.colors as mcolors
+    import matplotlib.pyplot as plt
+
+    extent, xl, yl = _grid_extent(grid)
+    cm = plt.get_cmap(cmap).copy()
+    cm.set_bad("0.85")
+    data = np.ma.masked_invalid(values)
+    norm = None
+    pos = np.asarray(values)[np.isfinite(values) & (np.asarray(values) > 0)]
+    if log and pos.size:
+        norm = mcolors.LogNorm(vmin=pos.min(), vmax=pos.max())
+        data = np.ma.masked_where(~(np.asarray(values) > 0), data)
+    im = ax.imshow(data, origin="lower", extent=extent, cmap=cm, norm=norm, aspect="equal",
+                   interpolation="nearest")
+    ax.figure.colorbar(im, ax=ax, label=label)
+    ax.set_xlabel(xl)
+    ax.set_ylabel(yl)
+    return im
+
+
+def plot_accuracy_map(amap, *, slice_index: int = 0, percentile: float = 95.0,
+                      quantity: str = "length", ax=None):
+    """Heatmap of a percentile of the error over the sampled robots on one grid slice
+    (unreachable points grey)."""
+    fig, ax = _axes2d(ax, figsize=(6.5, 5.5))
+    grid = amap.workspace.grid
+    vals = amap.percentile_map(percentile, quantity)[slice_index]
+    fin = vals[np.isfinite(vals) & (vals > 0)]
+    log = fin.size > 0 and fin.max() > 10 * fin.min()
+    _heatmap(ax, grid, vals, f"p{percentile:g} of {_QTY_LABEL[quantity]} (mm)", cmap="magma", log=log)
+    s = grid.slice_axis
+    ax.set_title(f"Accuracy map, {s} = {grid.values(s)[slice_index]:g} mm "
+                 f"({amap.result.n_samples} sampled robots)", fontsize=9)
+    return fig
+
+
+def plot_conditioning_map(wmap, *, slice_index: int = 0, field: str = "cond", ax=None):
+    """Heatmap of the conditioning (``cond``: condition number of dT/dtheta, log colour scale;
+    or ``parallel`` / ``serial`` / ``sigma_min`` / ``sigma_max``) on one grid slice, with the
+    unreachable points grey."""
+    fig, ax = _axes2d(ax, figsize=(6.5, 5.5))
+    grid = wmap.grid
+    vals = np.array(getattr(wmap, field)[slice_index], dtype=float)
+    vals[~np.isfinite(vals)] = np.nan
+    labels = {"cond": "condition number of dT/dtheta", "parallel": "parallel index (0 = singular)",
+              "serial": "serial index (0 = boundary)", "sigma_min": "sigma_min (mm/rad)",
+              "sigma_max": "sigma_max (mm/rad)"}
+    _heatmap(ax, grid, vals, labels[field], cmap="viridis", log=field == "cond")
+    s = grid.slice_axis
+    n_ok = int(wmap.reachable[slice_index].sum())
+    ax.set_title(f"Workspace, {s} = {grid.values(s)[slice_index]:g} mm: {n_ok} of "
+                 f"{wmap.reachable[slice_index].size} grid points reachable", fontsize=9)
+    return fig
