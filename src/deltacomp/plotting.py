@@ -213,8 +213,7 @@ def _heatmap(ax, grid, values, label, *, cmap="viridis", log=False):
     import matplotlib.pyplot as plt
 
     extent, xl, yl = _grid_extent(grid)
-    cm = plt.get_cmap(cmap).copy()
-    cm.set_bad("0.85")
+    cm = plt.get_cmap(cmap).with_extremes(bad="0.85")
     data = np.ma.masked_invalid(values)
     norm = None
     pos = np.asarray(values)[np.isfinite(values) & (np.asarray(values) > 0)]

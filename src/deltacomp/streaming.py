@@ -17,7 +17,9 @@ definition: the smallest sample value ``v`` with at least ``ceil(p n)`` samples 
 in a known bin, so the reported value (interpolated within that bin and clipped to the exact
 maximum) is within ``2**-m`` *relative* of the exact sample percentile. Values below
 ``2**lo_exp`` share an underflow bin (absolute error below ``2**lo_exp``), values from
-``2**hi_exp`` an overflow bin (interpolated up to the exact maximum).
+``2**hi_exp`` an overflow bin (interpolated up to the exact maximum, no bound). With the
+defaults (``m = 10``, ``2**-20`` to ``2**10`` mm) that is 0.098 % relative or 1e-6 mm absolute,
+for errors up to 1024 mm.
 """
 
 from __future__ import annotations
@@ -212,7 +214,7 @@ class LogHistogram:
                 frac = (rank - before - 0.5) / inbin
             v = lo + np.clip(frac, 0.0, 1.0) * (hi - lo)
             if mx is not None:
-                v = np.minimum(v, mx)
+                v = np.where(rank >= n, mx, np.minimum(v, mx))  # the largest sample is known exactly
             out[..., j] = np.where(n > 0, v, np.nan)
         return out
 

@@ -169,7 +169,7 @@ def _values(name: str, value: Any, n: int, *, positive: bool) -> tuple[float, ..
                              f"got {value!r}")
     if isinstance(value, (list, tuple, np.ndarray)):
         vals = list(value)
-        if n == 1 or len(vals) != n:
+        if len(vals) != n:
             raise ParameterError(
                 f"{name}: expected one number{' or a list of 3 (one per chain)' if n == 3 else ' (dd is one value for the robot)'}, "
                 f"got a list of {len(vals)}")
@@ -507,16 +507,16 @@ class Tolerances:
         return out
 
     def check_scale(self, robot: DeltaRobot) -> None:
-        """Raise :class:`ParameterError` if a length tolerance could make a length non-positive
-        (the sum of the largest deviations must stay below half the nominal length)."""
+        """Raise :class:`ParameterError` if a length tolerance could make an effective length
+        non-positive: for ``r1, r2, a, c`` the largest deviations (6 sigma for a normal) plus the
+        robot's own errors must stay below half the nominal length."""
         for name, srcs in _LENGTH_SOURCES.items():
+            if name == "d":  # a tool offset may become slightly negative: harmless
+                continue
             nominal = getattr(robot, name)
-            dev = sum(getattr(self, s).bound().max() for s in srcs)
-            bias = np.zeros(3)
-            for s in srcs:
-                bias = bias + np.abs(np.asarray(getattr(robot.errors, s), dtype=float))
-            limit = 0.5 * nominal if name != "d" else 0.5 * max(nominal, 1.0)
-            if dev + bias.max() >= limit and name != "d":
+            dev = sum(float(getattr(self, s).bound().max()) for s in srcs)
+            bias = sum(np.abs(np.asarray(getattr(robot.errors, s), dtype=float)) for s in srcs)
+            if dev + float(np.max(bias)) >= 0.5 * nominal:
                 keys = " + ".join(getattr(self, s).key for s in srcs)
                 raise ParameterError(
                     f"{self.source_file}: tolerance {keys} (largest deviation {dev:g} mm) is too large "
@@ -548,10 +548,11 @@ class Tolerances:
         if not isinstance(data, dict):
             raise fail("expected a table at top level")
         unknown = set(data) - {"tolerances"}
+        if "tolerances" not in data:
+            found = f" (found {sorted(unknown)} outside it)" if unknown else ""
+            raise fail(f"missing table [tolerances]{found}")
         if unknown:
             raise fail(f"unknown table(s) {sorted(unknown)}; a tolerance file has one table [tolerances]")
-        if "tolerances" not in data:
-            raise fail("missing table [tolerances]")
         tab = data["tolerances"]
         if not isinstance(tab, dict):
             raise fail(f"[tolerances] must be a table, got {type(tab).__name__}")
@@ -1222,6 +1223,11 @@ def _iter_dask(job: _Job, chunks, workers: int, address: str | None, timeout_s: 
                 raise DeltaCompError(
                     f"cannot connect to the Dask scheduler at {address} within {timeout_s:g} s "
                     f"({type(exc).__name__}: {exc}); is the scheduler running and reachable?") from None
+            except Exception as exc:  # e.g. something that is not a Dask scheduler answered
+                raise DeltaCompError(
+                    f"cannot talk to a Dask scheduler at {address} ({type(exc).__name__}: "
+                    f"{str(exc)[:200]}); is it a dask.distributed scheduler address "
+                    f"(tcp://HOST:PORT)?") from None
         else:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None)

@@ -48,23 +48,22 @@ MAX_GRID_POINTS = 4_000_000
 
 def _parse_range(item: str, text: str) -> tuple[float, float, int]:
     parts = text.split(":")
+    if len(parts) not in (1, 3):
+        raise DeltaCompError(
+            f"grid spec item {item!r}: expected a number or start:stop:count (mm), e.g. -150:150:31")
     try:
-        if len(parts) == 1:
-            v = float(parts[0])
-            rng = (v, v, 1)
-        elif len(parts) == 3:
-            a, b = float(parts[0]), float(parts[1])
-            c = float(parts[2])
-            if not c.is_integer() or c < 1:
-                raise DeltaCompError(f"grid spec item {item!r}: the count {parts[2]!r} must be a whole "
-                                     f"number >= 1")
-            rng = (a, b, int(c))
-        else:
-            raise ValueError
+        vals = [float(v) for v in parts]
     except ValueError:
         raise DeltaCompError(
             f"grid spec item {item!r}: expected a number or start:stop:count (mm), e.g. -150:150:31"
         ) from None
+    if len(vals) == 1:
+        rng = (vals[0], vals[0], 1)
+    else:
+        if not vals[2].is_integer() or vals[2] < 1:
+            raise DeltaCompError(f"grid spec item {item!r}: the count {parts[2]!r} must be a whole "
+                                 f"number >= 1")
+        rng = (vals[0], vals[1], int(vals[2]))
     if not all(math.isfinite(v) for v in rng[:2]):
         raise DeltaCompError(f"grid spec item {item!r}: values must be finite")
     if rng[2] == 1 and rng[0] != rng[1]:

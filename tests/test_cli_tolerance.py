@@ -1,0 +1,185 @@
+"""CLI: ``deltacomp tolerance`` and ``deltacomp workspace``: outputs, determinism, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deltacomp.cli import main
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+TOL = str(EXAMPLES / "tolerances.toml")
+
+
+def run(*args) -> int:
+    try:
+        return main([str(a) for a in args])
+    except SystemExit as exc:  # argparse usage errors
+        return int(exc.code)
+
+
+def read(path) -> tuple[list[str], list[list[str]]]:
+    with open(path) as fh:
+        rows = [r for r in csv.reader(fh) if r and not r[0].startswith("#")]
+    return rows[0], rows[1:]
+
+
+def test_trajectory_outputs(tmp_path):
+    out = tmp_path / "mc"
+    assert run("tolerance", "--tolerances", TOL, "--samples", "3000", "--trajectory", "paper",
+               "--spec-mm", "0.5", "--seed", "4", "--quiet", "--out", out) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"points.csv", "sources.csv", "summary.json", "error_histogram.png", "percentile_bands.png",
+            "sources.png", "error_histogram.svg"} <= names
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
+    head, rows = read(out / "points.csv")
+    assert head[:4] == ["t_s", "x_mm", "y_mm", "z_mm"]
+    for c in ["mean_mm", "std_mm", "p50_mm", "p95_mm", "p99_mm", "max_mm", "dx_mean_mm", "dx_std_mm",
+              "dx_abs_p95_mm", "dz_abs_max_mm", "reliability", "reliability_lo", "reliability_hi",
+              "linear_rms_mm", "linear_top_source"]:
+        assert c in head
+    assert len(rows) == 31
+    r0 = dict(zip(head, rows[0]))
+    assert float(r0["p50_mm"]) <= float(r0["p95_mm"]) <= float(r0["p99_mm"]) <= float(r0["max_mm"])
+    assert float(r0["reliability_lo"]) <= float(r0["reliability"]) <= float(r0["reliability_hi"])
+    assert r0["n_ok"] == "3000" and r0["linear_top_source"].startswith("dtheta")
+    shead, srows = read(out / "sources.csv")
+    assert shead[:5] == ["rank", "source", "chain", "key", "distribution"]
+    assert len(srows) == 25 and srows[0][1] == "dtheta" and srows[0][0] == "1"
+    assert "input_std_mm" in shead and "input_std_rad" in shead
+    s = json.loads((out / "summary.json").read_text())
+    assert s["inputs"]["samples"] == 3000 and s["inputs"]["seed"] == 4
+    assert s["reliability"]["spec_mm"] == 0.5
+    assert 0 <= s["reliability"]["whole_path"]["p"] <= s["reliability"]["robot_points"]["p"] <= 1
+    assert s["accuracy"]["percentile_relative_accuracy"] <= 1e-3
+    assert s["shares"]["ranking"][0].startswith("dtheta")
+    assert s["overall"]["length"]["p95_mm"] > 0
+
+
+def test_results_independent_of_workers_and_chunks(tmp_path):
+    outs = []
+    for k, extra in enumerate((["--workers", "1", "--chunk-size", "1"],
+                               ["--workers", "2", "--chunk-size", "100000"])):
+        out = tmp_path / f"o{k}"
+        assert run("tolerance", "--tolerances", "paper-table2", "--samples", "4500", "--trajectory", "paper",
+                   "--step-s", "0.5", "--spec-mm", "8", "--no-figures", "--quiet", *extra, "--out", out) == 0
+        outs.append(out)
+    for f in ("points.csv", "sources.csv"):
+        assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes()
+    a, b = (json.loads((o / "summary.json").read_text()) for o in outs)
+    assert a["run"]["chunks"] != b["run"]["chunks"]
+    a.pop("run"), b.pop("run")
+    assert a == b
+
+
+def test_points_file_passes_columns_through(tmp_path):
+    pin = tmp_path / "p.csv"
+    pin.write_text("# my points\nname,x_mm,y_mm,z_mm\nA,0,-500,0\nB,20,-520,10\n")
+    out = tmp_path / "o"
+    assert run("tolerance", "--tolerances", TOL, "--samples", "200", "--in", pin, "--no-figures", "--quiet",
+               "--out", out) == 0
+    head, rows = read(out / "points.csv")
+    assert head[:4] == ["name", "x_mm", "y_mm", "z_mm"] and [r[0] for r in rows] == ["A", "B"]
+    assert "reliability" not in head
+
+
+def test_grid_accuracy_map(tmp_path):
+    out = tmp_path / "g"
+    spec = "plane=xz,y_mm=-500,x_mm=-300:300:9,z_mm=-300:300:9"
+    assert run("tolerance", "--tolerances", "paper-table2", "--samples", "100", "--grid", spec, "--quiet",
+               "--out", out) == 0
+    head, rows = read(out / "points.csv")
+    assert head[:4] == ["x_mm", "y_mm", "z_mm", "reachable"] and len(rows) == 81
+    reach = [r[3] == "true" for r in rows]
+    assert 0 < sum(reach) < 81
+    i = head.index("p95_mm")
+    assert all((r[i] == "nan") != ok for r, ok in zip(rows, reach))
+    assert (out / "accuracy_map.png").exists()
+    assert json.loads((out / "summary.json").read_text())["grid"]["reachable"] == sum(reach)
+
+
+def test_workspace_command(tmp_path):
+    out = tmp_path / "w"
+    assert run("workspace", "--grid", "plane=xz,y_mm=-560:-440:2,x_mm=-300:300:13,z_mm=-300:300:13",
+               "--out", out) == 0
+    head, rows = read(out / "grid.csv")
+    assert head[:4] == ["x_mm", "y_mm", "z_mm", "reachable"] and "cond" in head and len(rows) == 2 * 169
+    assert {p.name for p in out.glob("conditioning_map_*.png")} == {
+        "conditioning_map_y-560mm.png", "conditioning_map_y-440mm.png"}
+    s = json.loads((out / "summary.json").read_text())
+    assert s["points"] == 338 and 0 < s["reachable"] < 338
+    bad = [r for r in rows if r[3] == "false"]
+    assert bad and all(any(r[k] != "0" for k in (4, 5, 6)) for r in bad)
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (["--samples", "0"], 2, "must be a whole number >= 1"),
+    (["--samples", "1.5"], 2, "whole number"),
+    (["--samples", "10", "--grid", "plane=xz,y_mm=-100,x_mm=-50:50:3,z_mm=-50:50:3"], 1,
+     "no grid point is reachable"),
+    (["--samples", "10", "--grid", "plane=xz,y_mm=-500"], 1, "missing"),
+    (["--samples", "10", "--spec-mm", "-1"], 1, "spec"),
+    (["--samples", "10", "--address", "tcp://127.0.0.1:9"], 1, "--address needs --scheduler dask"),
+])
+def test_bad_arguments(tmp_path, capsys, args, code, message):
+    out = tmp_path / "o"
+    if "--grid" not in args:
+        args = args + ["--trajectory", "paper"]
+    assert run("tolerance", "--tolerances", TOL, *args, "--quiet", "--out", out) == code
+    assert message in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_bad_tolerance_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[tolerances]\nda_mm = { dist = 'normal', sigma = 0 }\n")
+    out = tmp_path / "o"
+    assert run("tolerance", "--tolerances", bad, "--samples", "10", "--trajectory", "paper", "--out", out) == 1
+    err = capsys.readouterr().err
+    assert str(bad) in err and "da_mm sigma: must be positive" in err and not out.exists()
+
+
+def test_unreachable_row_named(tmp_path, capsys):
+    pin = tmp_path / "p.csv"
+    pin.write_text("x_mm,y_mm,z_mm\n0,-500,0\n0,-100,900\n")
+    assert run("tolerance", "--tolerances", TOL, "--samples", "10", "--in", pin, "--out", tmp_path / "o") == 1
+    assert "data row 2" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_existing_output_folder(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    args = ["tolerance", "--tolerances", TOL, "--samples", "50", "--trajectory", "paper", "--no-figures",
+            "--quiet", "--out", out]
+    assert run(*args) == 1
+    assert "not empty" in capsys.readouterr().err and (out / "keep.txt").read_text() == "mine"
+    assert run(*args, "--overwrite") == 0
+    assert not (out / "keep.txt").exists() and (out / "points.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+    empty = tmp_path / "e"
+    empty.mkdir()
+    assert run(*args[:-1], empty) == 0 and (empty / "points.csv").exists()
+
+
+def test_unreachable_dask_address_is_fast(tmp_path, capsys):
+    pytest.importorskip("dask.distributed")
+    t0 = time.monotonic()
+    assert run("tolerance", "--tolerances", TOL, "--samples", "10", "--trajectory", "paper",
+               "--scheduler", "dask", "--address", "tcp://127.0.0.1:9", "--dask-timeout-s", "1",
+               "--out", tmp_path / "o") == 1
+    assert time.monotonic() - t0 < 5
+    assert "cannot connect to the Dask scheduler" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_help_lists_commands(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "tolerance" in out and "workspace" in out
