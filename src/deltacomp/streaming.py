@@ -149,11 +149,17 @@ class LogHistogram:
     def _base(self) -> int:
         return int(np.array(2.0**self.lo_exp).view(np.int64)) >> self.shift
 
-    def index(self, x: NDArray[np.float64]) -> NDArray[np.int64]:
-        """Bin index of each value of ``x`` (>= 0, finite), same shape."""
+    def index(self, x: NDArray[np.float64], *, absolute: bool = False) -> NDArray[np.int64]:
+        """Bin index of each value of ``x`` (>= 0, finite; with ``absolute``, of ``|x|``), same
+        shape."""
         bits = np.ascontiguousarray(x, dtype=np.float64).view(np.int64)
-        idx = (bits >> self.shift) - (self._base() - 1)
-        return np.clip(idx, 0, self.n_bins - 1)
+        if absolute:
+            idx = np.bitwise_and(bits, np.int64(0x7FFFFFFFFFFFFFFF))  # clear the sign bit
+            idx >>= self.shift
+        else:
+            idx = bits >> self.shift
+        idx -= self._base() - 1
+        return np.clip(idx, 0, self.n_bins - 1, out=idx)
 
     def edges(self) -> NDArray[np.float64]:
         """``n_bins + 1`` edges: 0, ``2**lo_exp``, ..., ``2**hi_exp``, inf."""
@@ -161,16 +167,18 @@ class LogHistogram:
         inner = (k << self.shift).view(np.float64)
         return np.concatenate([[0.0], inner, [np.inf]])
 
-    def counts(self, x: NDArray[np.float64], ok: NDArray[np.bool_] | None = None) -> NDArray[np.int64]:
-        """Counts of ``x (n, *shape)`` along axis 0 for each trailing index: ``(*shape, n_bins)``.
+    def counts(self, x: NDArray[np.float64], ok: NDArray[np.bool_] | None = None, *,
+               absolute: bool = False) -> NDArray[np.int64]:
+        """Counts of ``x (n, *shape)`` (with ``absolute``: of ``|x|``) along axis 0 for each
+        trailing index: ``(*shape, n_bins)``.
 
         Entries where ``ok`` (broadcastable to ``x``) is False are not counted.
         """
         x = np.asarray(x, dtype=np.float64)
         inner = int(np.prod(x.shape[1:], dtype=np.int64))
         nb = self.n_bins
-        flat = self.index(np.where(ok, x, 0.0) if ok is not None else x).reshape(x.shape[0], inner)
-        flat = flat + (np.arange(inner, dtype=np.int64) * nb)[None, :]
+        flat = self.index(x, absolute=absolute).reshape(x.shape[0], inner)
+        flat += (np.arange(inner, dtype=np.int64) * nb)[None, :]
         if ok is not None:
             keep = np.broadcast_to(ok, x.shape).reshape(x.shape[0], inner)
             flat = flat[keep]

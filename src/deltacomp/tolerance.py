@@ -1059,20 +1059,24 @@ def _run_chunk(job: _Job, first_block: int, n_blocks: int) -> _ChunkResult:
     sample = _sample_from_uniforms(job.tol, job.robot, u)
     chains = sample_chains(job.robot, sample, job.theta)
     fw = solve_forward(job.theta, chains)
-    d = fw.points - job.points  # (K, M, 3)
     ok = fw.reachable
     K, M = ok.shape
-    X = np.empty((K, M, 4))
-    X[..., :3] = d
-    X[..., 3] = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+    X = np.empty((K, M, 4))  # dx, dy, dz, length
+    d = X[..., :3]
+    np.subtract(fw.points, job.points, out=d)
+    del fw, chains
+    L = X[..., 3]
+    np.multiply(d[..., 0], d[..., 0], out=L)
+    L += d[..., 1] * d[..., 1]
+    L += d[..., 2] * d[..., 2]
+    np.sqrt(L, out=L)
     allok = bool(ok.all())
-    A = np.abs(X)
     okq = None if allok else ok[..., None]
-    counts = job.hist.counts(A, okq)
+    counts = job.hist.counts(X, okq, absolute=True)
     if allok:
-        maxabs = A.max(axis=0)
+        maxabs = np.maximum(X.max(axis=0), -X.min(axis=0))
     else:
-        maxabs = np.where(okq, A, -np.inf).max(axis=0)
+        maxabs = np.maximum(np.where(okq, X, -np.inf).max(axis=0), -np.where(okq, X, np.inf).min(axis=0))
     n_failed = (~ok).sum(axis=0).astype(np.int64)
     within = None
     path_within = 0
