@@ -500,3 +500,30 @@ def test_distribution_table_is_documented():
 
     for name in DISTRIBUTIONS:
         assert name in mod.__doc__
+
+
+@given(n=st.integers(1, 20 * BLOCK_SIZE), m=st.integers(1, 3000), k=st.integers(1, 1 << 22))
+def test_chunk_plan_covers_everything_once(n, m, k):
+    from deltacomp.tolerance import _plan
+
+    plan = _plan(n, m, k)
+    n_blocks = -(-n // BLOCK_SIZE)
+    cover = np.zeros((n_blocks, m), int)
+    for c in plan:
+        cover[c.first_block : c.first_block + c.n_blocks, c.p0 : c.p1] += 1
+        assert c.n_blocks * BLOCK_SIZE * (c.p1 - c.p0) <= max(k, BLOCK_SIZE) or c.n_blocks == 1
+    assert np.all(cover == 1)
+    firsts = [c.first_block for c in plan]
+    assert firsts == sorted(firsts)
+
+
+def test_many_points_use_a_subset_for_the_shares(paper):
+    from deltacomp.tolerance import SOBOL_MAX_POINTS
+
+    ws = dc.workspace_map(paper, "plane=xz,y_mm=-500,x_mm=-100:100:15,z_mm=-100:100:15")
+    P = ws.points[ws.reachable]
+    assert P.shape[0] > SOBOL_MAX_POINTS
+    res = run_monte_carlo(paper, balanced(), P, BLOCK_SIZE, seed=1, chunk_size=BLOCK_SIZE * 40)
+    assert res.run["chunks"] > 1 and res.run["chunk_points"] < P.shape[0]
+    assert abs(np.nansum(res.shares.mc[:, 3]) - 1) < 0.15
+    assert np.nanmax(np.abs(res.shares.mc - res.shares.linear)) < 0.1

@@ -1013,6 +1013,12 @@ class MonteCarloResult:
 
 
 # =========================================================================== the run
+#: Largest number of points the Monte Carlo shares are estimated on (evenly spaced).
+SOBOL_MAX_POINTS = 128
+#: Default robot-points per chunk.
+DEFAULT_CHUNK_POINTS = 1 << 19
+
+
 @dataclass(frozen=True)
 class _Job:
     """Everything a chunk needs (picklable, small)."""
@@ -1027,19 +1033,30 @@ class _Job:
     hist: LogHistogram
     sobol_blocks: int
     sobol_groups: tuple[InputGroup, ...]
+    sobol_points: NDArray[np.int64]  # indices of the points the shares are estimated on
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """Blocks ``first_block .. first_block + n_blocks - 1`` at points ``p0 .. p1 - 1``."""
+
+    first_block: int
+    n_blocks: int
+    p0: int
+    p1: int
 
 
 @dataclass
 class _ChunkResult:
-    first_block: int
+    chunk: _Chunk
     robots: int
-    moments: list  # per block: (n, mean, m2), each (M, 4)
-    sobol: list  # per Sobol block: [ (counts (Bg, M), sums (Bg, M, 3)) per group ]
-    counts: NDArray[np.int64]  # (M, 4, n_bins)
-    maxabs: NDArray[np.float64]  # (M, 4)
-    n_failed: NDArray[np.int64]
-    within: NDArray[np.int64] | None
-    path_within: int
+    moments: list  # per block: (n, mean, m2), each (Q, 4)
+    sobol: list  # per Sobol block: [(counts (Bg, S), sums (Bg, S, 3)) per group], S Sobol points here
+    counts: NDArray[np.int64]  # (Q, 4, n_bins)
+    maxabs: NDArray[np.float64]  # (Q, 4)
+    n_failed: NDArray[np.int64]  # (Q,)
+    within: NDArray[np.int64] | None  # (Q,)
+    inside_all: NDArray[np.bool_] | None  # (K,) robots within spec at every point of the chunk
 
 
 def _group_bins(u: NDArray[np.float64], dims: int) -> tuple[NDArray[np.int64], int]:
@@ -1050,20 +1067,21 @@ def _group_bins(u: NDArray[np.float64], dims: int) -> tuple[NDArray[np.int64], i
     return idx, b**dims
 
 
-def _run_chunk(job: _Job, first_block: int, n_blocks: int) -> _ChunkResult:
-    """Sample blocks ``first_block ...`` and compute their statistics."""
+def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
+    """Sample the chunk's blocks and compute their statistics at the chunk's points."""
     B = BLOCK_SIZE
-    sizes = [min(B, job.n_samples - b * B) for b in range(first_block, first_block + n_blocks)]
-    us = [_block_uniforms(job.seed, first_block + j, m) for j, m in enumerate(sizes)]
+    sizes = [min(B, job.n_samples - b * B) for b in range(c.first_block, c.first_block + c.n_blocks)]
+    us = [_block_uniforms(job.seed, c.first_block + j, m) for j, m in enumerate(sizes)]
     u = np.concatenate(us) if len(us) > 1 else us[0]
     sample = _sample_from_uniforms(job.tol, job.robot, u)
-    chains = sample_chains(job.robot, sample, job.theta)
-    fw = solve_forward(job.theta, chains)
+    theta = job.theta[c.p0 : c.p1]
+    chains = sample_chains(job.robot, sample, theta)
+    fw = solve_forward(theta, chains)
     ok = fw.reachable
-    K, M = ok.shape
-    X = np.empty((K, M, 4))  # dx, dy, dz, length
+    K, Q = ok.shape
+    X = np.empty((K, Q, 4))  # dx, dy, dz, length
     d = X[..., :3]
-    np.subtract(fw.points, job.points, out=d)
+    np.subtract(fw.points, job.points[c.p0 : c.p1], out=d)
     del fw, chains
     L = X[..., 3]
     np.multiply(d[..., 0], d[..., 0], out=L)
@@ -1078,80 +1096,103 @@ def _run_chunk(job: _Job, first_block: int, n_blocks: int) -> _ChunkResult:
     else:
         maxabs = np.maximum(np.where(okq, X, -np.inf).max(axis=0), -np.where(okq, X, np.inf).min(axis=0))
     n_failed = (~ok).sum(axis=0).astype(np.int64)
-    within = None
-    path_within = 0
+    within = inside_all = None
     if job.spec_mm is not None:
-        inside = ok & (X[..., 3] <= job.spec_mm)
+        inside = ok & (L <= job.spec_mm)
         within = inside.sum(axis=0).astype(np.int64)
-        path_within = int(inside.all(axis=1).sum())
+        inside_all = inside.all(axis=1)
+    sp = job.sobol_points
+    sp = sp[(sp >= c.p0) & (sp < c.p1)] - c.p0
     moments, sobol = [], []
     start = 0
     for j, m in enumerate(sizes):
         sl = slice(start, start + m)
         start += m
         moments.append(block_moments(X[sl], okq[sl] if okq is not None else None, axis=0))
-        if first_block + j < job.sobol_blocks:
-            sobol.append(_sobol_block(job, u[sl], d[sl], ok[sl]))
-    return _ChunkResult(first_block, K, moments, sobol, counts, maxabs, n_failed, within, path_within)
+        if c.first_block + j < job.sobol_blocks:
+            sobol.append(_sobol_block(job, u[sl], d[sl][:, sp], ok[sl][:, sp]))
+    return _ChunkResult(c, K, moments, sobol, counts, maxabs, n_failed, within, inside_all)
 
 
 def _sobol_block(job: _Job, u, d, ok):
-    n, M = ok.shape
-    y = np.where(ok[..., None], d, 0.0).reshape(n, M * 3)
+    """Per input group: robots (weights) and sums of the errors per bin of its uniforms."""
+    n, S = ok.shape
+    y = np.where(ok[..., None], d, 0.0).reshape(n, S * 3)
     w = ok.astype(np.float64)
     out = []
     for g in job.sobol_groups:
         bins, nb = _group_bins(u[:, g.index, :], g.dims)
-        ic = bins[:, None] * M + np.arange(M)[None, :]
-        cnt = np.bincount(ic.ravel(), weights=w.ravel(), minlength=nb * M).reshape(nb, M)
-        isum = bins[:, None] * (M * 3) + np.arange(M * 3)[None, :]
-        sums = np.bincount(isum.ravel(), weights=y.ravel(), minlength=nb * M * 3).reshape(nb, M, 3)
+        ic = bins[:, None] * S + np.arange(S)[None, :]
+        cnt = np.bincount(ic.ravel(), weights=w.ravel(), minlength=nb * S).reshape(nb, S)
+        isum = bins[:, None] * (S * 3) + np.arange(S * 3)[None, :]
+        sums = np.bincount(isum.ravel(), weights=y.ravel(), minlength=nb * S * 3).reshape(nb, S, 3)
         out.append((cnt, sums))
     return out
 
 
 class _Accumulator:
-    """Merges chunk results strictly in block order."""
+    """Merges chunk results strictly in plan order (block ranges, and points within them)."""
 
-    def __init__(self, job: _Job):
+    def __init__(self, job: _Job, plan: list[_Chunk]):
         M = job.points.shape[0]
+        S = job.sobol_points.size
         self.job = job
-        self.next_block = 0
+        self.plan = plan
+        self.next = 0
         self.mom = (np.zeros((M, 4), np.int64), np.zeros((M, 4)), np.zeros((M, 4)))
-        self.sobol_mom = None
-        self.sobol = None
+        self.sobol_mom = tuple(np.zeros_like(a) for a in self.mom)  # after the last Sobol block
+        self.sobol = [(np.zeros((_SOBOL_BINS_PER_DIM[g.dims] ** g.dims, S)),
+                       np.zeros((_SOBOL_BINS_PER_DIM[g.dims] ** g.dims, S, 3))) for g in job.sobol_groups]
         self.counts = np.zeros((M, 4, job.hist.n_bins), np.int64)
         self.maxabs = np.full((M, 4), -np.inf)
         self.n_failed = np.zeros(M, np.int64)
         self.within = np.zeros(M, np.int64)
         self.path_within = 0
+        self._inside: NDArray[np.bool_] | None = None
 
     def add(self, r: _ChunkResult) -> None:
-        if r.first_block != self.next_block:
-            raise RuntimeError(f"chunk starting at block {r.first_block} merged out of order "
-                               f"(expected {self.next_block})")
+        c = r.chunk
+        if self.next >= len(self.plan) or c != self.plan[self.next]:
+            raise RuntimeError(f"chunk {c} merged out of order")
+        self.next += 1
+        pts = slice(c.p0, c.p1)
+        sp = self.job.sobol_points
+        cols = np.flatnonzero((sp >= c.p0) & (sp < c.p1))
         for j, m in enumerate(r.moments):
-            self.mom = merge_moments(self.mom, m)
-            b = r.first_block + j
+            cur = tuple(a[pts] for a in self.mom)
+            new = merge_moments(cur, m)
+            for a, v in zip(self.mom, new):
+                a[pts] = v
+            b = c.first_block + j
             if b < self.job.sobol_blocks:
-                s = r.sobol[j]
-                self.sobol = s if self.sobol is None else [
-                    (c0 + c1, s0 + s1) for (c0, s0), (c1, s1) in zip(self.sobol, s)]
-                if b == self.job.sobol_blocks - 1:
-                    self.sobol_mom = self.mom
-        self.next_block += len(r.moments)
-        self.counts += r.counts
-        np.maximum(self.maxabs, r.maxabs, out=self.maxabs)
-        self.n_failed += r.n_failed
+                for (C, Ssum), (c1, s1) in zip(self.sobol, r.sobol[j]):
+                    C[:, cols] += c1
+                    Ssum[:, cols] += s1
+            if b == self.job.sobol_blocks - 1:
+                for a, snap in zip(self.mom, self.sobol_mom):
+                    snap[pts] = a[pts]
+        self.counts[pts] += r.counts
+        np.maximum(self.maxabs[pts], r.maxabs, out=self.maxabs[pts])
+        self.n_failed[pts] += r.n_failed
         if r.within is not None:
-            self.within += r.within
-        self.path_within += r.path_within
+            self.within[pts] += r.within
+            self._inside = r.inside_all if self._inside is None else self._inside & r.inside_all
+        last_of_blocks = self.next == len(self.plan) or self.plan[self.next].first_block != c.first_block
+        if last_of_blocks:
+            if self._inside is not None:
+                self.path_within += int(self._inside.sum())
+            self._inside = None
 
 
-def _chunks(n_samples: int, chunk_robots: int) -> list[tuple[int, int]]:
+def _plan(n_samples: int, n_points: int, chunk_points: int) -> list[_Chunk]:
+    """Chunks of whole blocks and a range of points, at most ``chunk_points`` robot-points each
+    (but at least one block at one point)."""
     n_blocks = -(-n_samples // BLOCK_SIZE)
-    per = max(1, -(-chunk_robots // BLOCK_SIZE))
-    return [(b, min(per, n_blocks - b)) for b in range(0, n_blocks, per)]
+    robots = min(n_samples, max(BLOCK_SIZE, (chunk_points // max(n_points, 1)) // BLOCK_SIZE * BLOCK_SIZE))
+    per_blocks = max(1, -(-robots // BLOCK_SIZE))
+    per_points = min(n_points, max(1, chunk_points // (per_blocks * BLOCK_SIZE)))
+    return [_Chunk(b, min(per_blocks, n_blocks - b), p, min(p + per_points, n_points))
+            for b in range(0, n_blocks, per_blocks) for p in range(0, n_points, per_points)]
 
 
 def _check_count(name: str, n: Any) -> int:
@@ -1171,16 +1212,10 @@ def _histogram_for(M: int, budget_cells: int) -> LogHistogram:
     raise AssertionError
 
 
-def default_chunk_size(n_points: int) -> int:
-    """Robots per chunk: about 2**19 robot-points (some 170 MB of temporaries), whole blocks."""
-    per = max(1, (1 << 19) // max(n_points, 1))
-    return max(BLOCK_SIZE, (per // BLOCK_SIZE) * BLOCK_SIZE)
-
-
 def _iter_local(job: _Job, chunks, workers: int) -> Iterator[_ChunkResult]:
     if workers <= 1 or len(chunks) <= 1:
         for c in chunks:
-            yield _run_chunk(job, *c)
+            yield _run_chunk(job, c)
         return
     from concurrent.futures import ThreadPoolExecutor
 
@@ -1189,7 +1224,7 @@ def _iter_local(job: _Job, chunks, workers: int) -> Iterator[_ChunkResult]:
         pending: deque = deque()
         it = iter(chunks)
         for c in it:
-            pending.append(ex.submit(_run_chunk, job, *c))
+            pending.append(ex.submit(_run_chunk, job, c))
             if len(pending) >= window:
                 break
         try:
@@ -1197,7 +1232,7 @@ def _iter_local(job: _Job, chunks, workers: int) -> Iterator[_ChunkResult]:
                 res = pending.popleft().result()
                 nxt = next(it, None)
                 if nxt is not None:
-                    pending.append(ex.submit(_run_chunk, job, *nxt))
+                    pending.append(ex.submit(_run_chunk, job, nxt))
                 yield res
         finally:
             for f in pending:
@@ -1242,14 +1277,14 @@ def _iter_dask(job: _Job, chunks, workers: int, address: str | None, timeout_s: 
         pending: deque = deque()
         it = iter(chunks)
         for c in it:
-            pending.append(client.submit(_run_chunk, jf, *c, pure=False))
+            pending.append(client.submit(_run_chunk, jf, c, pure=False))
             if len(pending) >= window:
                 break
         while pending:
             res = pending.popleft().result()
             nxt = next(it, None)
             if nxt is not None:
-                pending.append(client.submit(_run_chunk, jf, *nxt, pure=False))
+                pending.append(client.submit(_run_chunk, jf, nxt, pure=False))
             yield res
     finally:
         if own_client:
@@ -1278,11 +1313,11 @@ def _sobol_kappa(t: SourceTolerance, chain: int, dims: int) -> float:
 
 
 def _finish_sobol(acc: _Accumulator, job: _Job) -> tuple[NDArray[np.float64], int]:
+    """First-order indices ``(25, 4)`` (x, y, z, error vector) pooled over the Sobol points."""
     mc = np.full((25, 4), np.nan)
-    if acc.sobol is None or acc.sobol_mom is None:
-        return mc, 0
-    n_all, mean_all, m2_all = acc.sobol_mom
-    n = n_all[:, :3].astype(float)  # (M, 3)
+    sp = job.sobol_points
+    n_all, mean_all, m2_all = (a[sp] for a in acc.sobol_mom)
+    n = n_all[:, :3].astype(float)  # (S, 3)
     mean = mean_all[:, :3]
     sst = m2_all[:, :3]
     samples = int(min(job.n_samples, job.sobol_blocks * BLOCK_SIZE))
@@ -1291,18 +1326,20 @@ def _finish_sobol(acc: _Accumulator, job: _Job) -> tuple[NDArray[np.float64], in
         t = getattr(job.tol, g.source)
         kappa = _sobol_kappa(t, max(g.chain - 1, 0), g.dims)
         with np.errstate(invalid="ignore", divide="ignore"):
-            ybar = sums / cnt[..., None]  # (nb, M, 3)
+            ybar = sums / cnt[..., None]  # (nb, S, 3)
             dev = np.where(cnt[..., None] > 0, ybar - mean[None], 0.0)
-            ssb = np.sum(cnt[..., None] * dev * dev, axis=0)  # (M, 3)
+            ssb = np.sum(cnt[..., None] * dev * dev, axis=0)  # (S, 3)
             beff = (cnt > 0).sum(axis=0)[:, None].astype(float)
             msw = (sst - ssb) / (n - beff)
             V = (ssb - (beff - 1) * msw) / n / kappa
-        V = np.where(n - beff > 0, V, np.nan)
+        valid = np.broadcast_to(n - beff > 0, V.shape)  # enough robots per bin at this point
+        if not valid.any():
+            continue
+        Vv = np.where(valid, V, 0.0)
+        tot = np.where(valid, var_tot, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
-            mc[g.index, :3] = np.nansum(V, axis=0) / var_tot.sum(axis=0)
-            mc[g.index, 3] = np.nansum(V) / var_tot.sum()
-        if np.all(np.isnan(V)):
-            mc[g.index] = np.nan
+            mc[g.index, :3] = Vv.sum(axis=0) / tot.sum(axis=0)
+            mc[g.index, 3] = Vv.sum() / tot.sum()
     for g in job.tol.groups():
         if g.dims == 0:
             mc[g.index] = 0.0
@@ -1326,7 +1363,7 @@ def run_monte_carlo(
     dask_timeout_s: float = 5.0,
     dask_client: Any = None,
     sobol_samples: int = 1 << 16,
-    histogram_cells: int = 1 << 23,
+    histogram_cells: int = 1 << 25,
     progress: bool | Progress = False,
 ) -> MonteCarloResult:
     """Monte Carlo tolerance analysis with the exact error model.
@@ -1350,8 +1387,9 @@ def run_monte_carlo(
     percentiles : sequence of float
         Percentiles (0, 100] of |dx|, |dy|, |dz| and the error length.
     chunk_size : int, optional
-        Robots per chunk (rounded up to whole blocks of :data:`BLOCK_SIZE`); bounds memory to
-        about ``320 bytes x chunk_size x M`` per worker. Default :func:`default_chunk_size`.
+        Robot-points per chunk (default :data:`DEFAULT_CHUNK_POINTS` = 2**19). A chunk is whole
+        blocks of :data:`BLOCK_SIZE` robots at a range of points, at least one block at one
+        point; the working memory is about 320 bytes per robot-point per worker.
     workers : int, optional
         Threads (local) or Dask workers of a LocalCluster; default the number of CPUs.
     scheduler : {'local', 'dask'}
@@ -1363,9 +1401,11 @@ def run_monte_carlo(
     dask_client : dask.distributed.Client, optional
         Use this client instead of connecting.
     sobol_samples : int
-        Robots used for the Monte Carlo shares (the first ones).
+        Robots used for the Monte Carlo shares (the first ones), evaluated at up to
+        :data:`SOBOL_MAX_POINTS` evenly spaced points.
     histogram_cells : int
-        Budget of histogram bins, ``M x 4 x n_bins`` (8 bytes each); sets the percentile accuracy.
+        Budget of histogram bins, ``M x 4 x n_bins`` (8 bytes each, default 2**25 = 256 MiB);
+        sets the percentile accuracy (0.1 % up to 273 points, 0.4 % for 961, 6 % for 10 000).
     progress : bool or Progress
         Show a progress bar with ETA on stderr (only on a terminal, after a second).
     """
@@ -1394,22 +1434,23 @@ def run_monte_carlo(
     M = p.shape[0]
     if M < 1:
         raise DeltaCompError("points: no points given")
-    chunk_robots = default_chunk_size(M) if chunk_size is None else _check_count("chunk size", chunk_size)
+    chunk_points = DEFAULT_CHUNK_POINTS if chunk_size is None else _check_count("chunk size", chunk_size)
     tolerances.check_scale(robot)
     nominal = robot.nominal()
     inv = solve_inverse(p, nominal.chains())
     inv.raise_if_unreachable(p)
     groups = tuple(g for g in tolerances.groups() if g.dims > 0)
     sobol_blocks = -(-min(n_samples, _check_count("sobol samples", sobol_samples)) // BLOCK_SIZE)
+    sobol_points = np.unique(np.linspace(0, M - 1, min(M, SOBOL_MAX_POINTS)).round().astype(np.int64))
     job = _Job(robot=robot, tol=tolerances, points=p, theta=inv.theta, seed=seed,
                n_samples=n_samples, spec_mm=spec_mm, hist=_histogram_for(M, histogram_cells),
-               sobol_blocks=sobol_blocks, sobol_groups=groups)
-    chunks = _chunks(n_samples, chunk_robots)
+               sobol_blocks=sobol_blocks, sobol_groups=groups, sobol_points=sobol_points)
+    chunks = _plan(n_samples, M, chunk_points)
     if isinstance(progress, Progress):
         bar = progress
     else:
-        bar = Progress(n_samples, "deltacomp tolerance", enabled=bool(progress))
-    acc = _Accumulator(job)
+        bar = Progress(n_samples * M, "deltacomp tolerance (robot-points)", enabled=bool(progress))
+    acc = _Accumulator(job, chunks)
     if scheduler == "dask":
         results = _iter_dask(job, chunks, workers, address, dask_timeout_s, dask_client)
     else:
@@ -1417,11 +1458,12 @@ def run_monte_carlo(
     try:
         for r in results:
             acc.add(r)
-            bar.update(r.robots)
+            bar.update(r.robots * (r.chunk.p1 - r.chunk.p0))
     finally:
         bar.close()
     return _finish(acc, job, levels, confidence, tolerances, robot, {
-        "scheduler": scheduler, "workers": workers, "chunk_size": chunk_robots,
+        "scheduler": scheduler, "workers": workers, "chunk_size": chunk_points,
+        "chunk_robots": chunks[0].n_blocks * BLOCK_SIZE, "chunk_points": chunks[0].p1 - chunks[0].p0,
         "chunks": len(chunks), "block_size": BLOCK_SIZE, "address": address,
         "elapsed_s": time.perf_counter() - t0})
 

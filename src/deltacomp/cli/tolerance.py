@@ -35,24 +35,23 @@ def _samples(text: str) -> int:
     return int(v)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
+def _int_at_least(lo: int):
+    """An argparse type: a whole number >= ``lo``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
+        return v
+
+    return parse
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
+_positive_int = _int_at_least(1)
+_nonneg_int = _int_at_least(0)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -82,8 +81,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="level of the reliability's Clopper-Pearson interval (default 0.95)")
     p.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (default 0)")
     p.add_argument("--chunk-size", type=_positive_int, metavar="K",
-                   help="robots per chunk (memory ~ 320 bytes x K x points); default about "
-                   "2**19 robot-points")
+                   help="robot-points per chunk, which bounds the memory: about 320 bytes x K per "
+                   "worker (default 524288 = 2**19); a chunk is whole blocks of 2048 robots at a "
+                   "range of points")
+    p.add_argument("--histogram-mib", type=_positive_int, default=256, metavar="MIB",
+                   help="memory for the percentile histograms (default 256); sets the percentile "
+                   "accuracy: 0.1 %% up to 273 points, 0.4 %% for 961 (summary.json states it)")
     p.add_argument("--workers", type=_positive_int, metavar="W",
                    help="threads (local) or LocalCluster workers (dask); default: the CPUs")
     p.add_argument("--scheduler", choices=["local", "dask"], default="local",
@@ -349,7 +352,7 @@ def run_tolerance(args: argparse.Namespace) -> int:
             confidence=args.confidence, percentiles=PERCENTILES, chunk_size=args.chunk_size,
             workers=args.workers, scheduler=args.scheduler, address=args.address,
             dask_timeout_s=args.dask_timeout_s, sobol_samples=args.sobol_samples,
-            progress=not args.quiet)
+            histogram_cells=args.histogram_mib * (1 << 20) // 8, progress=not args.quiet)
         names, arrays = _stat_columns(res, args.spec_mm is not None)
         if ws is not None:
             ok = ws.reachable.reshape(-1)
