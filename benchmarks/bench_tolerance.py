@@ -65,15 +65,17 @@ def main(argv=None) -> int:
     evals = n * pts.shape[0]
     out = {
         "samples": n, "points": int(pts.shape[0]), "robot_points": evals,
-        "workers": res.run["workers"], "chunk_size": res.run["chunk_size"], "chunks": res.run["chunks"],
+        "workers": res.run["workers"], "chunk_size": res.run["chunk_size"],
+        "chunk_robots": res.run["chunk_robots"], "chunk_points": res.run["chunk_points"],
+        "chunks": res.run["chunks"],
         "backend": str(backend), "cpus": os.cpu_count(), "times_s": times, "median_s": t,
         "robot_points_per_s": evals / t, "rss_before_mib": base, "peak_rss_mib": peak,
         "overall_p95_mm": float(res.overall_percentiles[3, 1]),
         "largest_share": res.shares.ranking()[0],
     }
     print(f"tolerance Monte Carlo: {n:.3g} robots x {pts.shape[0]} points = {evals:.3g} exact evaluations")
-    print(f"  backend {out['backend']}, {out['workers']} workers, chunk {out['chunk_size']} robots "
-          f"({out['chunks']} chunks)")
+    print(f"  backend {out['backend']}, {out['workers']} workers, chunks of {out['chunk_robots']} robots x "
+          f"{out['chunk_points']} points ({out['chunks']} chunks)")
     print(f"  time {t:.2f} s (median of {len(times)}: {', '.join(f'{x:.2f}' for x in times)}), "
           f"{evals / t / 1e6:.2f} M robot-points/s; target < 10 s for 1e6 x 31")
     print(f"  memory: RSS {base:.0f} MiB before the runs, peak {peak:.0f} MiB")
