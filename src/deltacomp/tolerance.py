@@ -1389,7 +1389,8 @@ def run_monte_carlo(
     chunk_size : int, optional
         Robot-points per chunk (default :data:`DEFAULT_CHUNK_POINTS` = 2**19). A chunk is whole
         blocks of :data:`BLOCK_SIZE` robots at a range of points, at least one block at one
-        point; the working memory is about 320 bytes per robot-point per worker.
+        point; the working memory is about 380 bytes per robot-point per worker (measured
+        with tracemalloc), plus the histograms.
     workers : int, optional
         Threads (local) or Dask workers of a LocalCluster; default the number of CPUs.
     scheduler : {'local', 'dask'}

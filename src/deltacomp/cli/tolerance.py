@@ -81,7 +81,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="level of the reliability's Clopper-Pearson interval (default 0.95)")
     p.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (default 0)")
     p.add_argument("--chunk-size", type=_positive_int, metavar="K",
-                   help="robot-points per chunk, which bounds the memory: about 320 bytes x K per "
+                   help="robot-points per chunk, which bounds the memory: about 380 bytes x K per "
                    "worker (default 524288 = 2**19); a chunk is whole blocks of 2048 robots at a "
                    "range of points")
     p.add_argument("--histogram-mib", type=_positive_int, default=256, metavar="MIB",
@@ -101,7 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--map-percentile", type=float, default=95.0, choices=PERCENTILES,
                    help="percentile shown in the accuracy map of --grid (default 95)")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary line on stderr")
     p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists and is not empty")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.set_defaults(func=run_tolerance)
