@@ -39,8 +39,6 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="FILE", help="also write the numbers as JSON")
     args = ap.parse_args(argv)
 
-    import numpy as np
-
     import deltacomp as dc
     from deltacomp import kinematics
     from deltacomp.tolerance import load_tolerances, run_monte_carlo
