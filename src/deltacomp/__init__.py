@@ -53,6 +53,8 @@ from .compensation import (
     fit_errors,
     published_paper_fit,
 )
+from .tolerance import MonteCarloResult, SourceTolerance, Tolerances, load_tolerances, run_monte_carlo
+from .workspace import GridSpec, accuracy_map, workspace_map
 
 __version__ = "0.1.0"
 
@@ -80,6 +82,14 @@ __all__ = [
     "UnreachableError",
     "clearance_worst_case",
     "compare_models",
+    "GridSpec",
+    "MonteCarloResult",
+    "SourceTolerance",
+    "Tolerances",
+    "accuracy_map",
+    "load_tolerances",
+    "run_monte_carlo",
+    "workspace_map",
     "conditioning",
     "dh_chain",
     "load_robot",
