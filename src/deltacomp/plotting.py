@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike
 from .geometry import DeltaRobot
 from .kinematics import elbow_centres
 
-__all__ = ["plot_frame", "save_figure"]
+__all__ = ["plot_frame", "save_figure", "plot_calibration"]
 
 
 def _axes3d(ax=None):
@@ -84,3 +84,48 @@ def save_figure(fig, path: str | Path, *, svg: bool = True) -> list[Path]:
         fig.savefig(q, bbox_inches="tight")
         out.append(q)
     return out
+
+
+# --------------------------------------------------------------------------- calibration (issue 5)
+def plot_calibration(result, fig=None):
+    """Residuals of a :class:`~deltacomp.calibration.CalibrationResult` before and after the fit,
+    per measurement row (log scale, outliers circled), and the singular values of the scaled
+    identification Jacobian with the rank tolerance. Returns the Figure."""
+    import matplotlib.pyplot as plt
+
+    if fig is None:
+        fig = plt.figure(figsize=(10, 4.2))
+    ax1, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [2, 1]})
+    before = np.concatenate([np.linalg.norm(result.before_position_residuals_mm, axis=-1),
+                             np.abs(result.before_distance_residuals_mm)])
+    after = np.concatenate([np.linalg.norm(result.position_residuals_mm, axis=-1),
+                            np.abs(result.distance_residuals_mm)])
+    rows = np.arange(1, len(after) + 1)
+    floor = 1e-6
+    ax1.semilogy(rows, np.maximum(before, floor), "o", ms=3, color="tab:red", label="before (start robot)")
+    ax1.semilogy(rows, np.maximum(after, floor), "o", ms=3, color="tab:blue", label="after calibration")
+    n_pos = len(result.position_residuals_mm)
+    for o in result.outliers:
+        k = o.index + (n_pos if o.kind == "distance" else 0)
+        ax1.semilogy([k + 1], [max(after[k], floor)], "o", ms=10, mfc="none", color="k")
+    if result.outliers:
+        ax1.plot([], [], "o", ms=10, mfc="none", color="k", label="outlier rows")
+    if n_pos and len(after) > n_pos:
+        ax1.axvline(n_pos + 0.5, color="0.6", lw=0.8)
+    ax1.set_xlabel("measurement row (positions, then distances)")
+    ax1.set_ylabel("|predicted - measured| (mm)")
+    ax1.set_title("residual per row", fontsize=10)
+    ax1.legend(fontsize=8)
+    idf = result.identifiability
+    sv = idf.singular_values
+    top = sv[0] if sv.size and sv[0] > 0 else 1.0
+    k = np.arange(1, sv.size + 1)
+    ax2.semilogy(k, np.maximum(sv / top, 1e-18), "s-", ms=3)
+    ax2.axhline(idf.rtol, color="tab:red", lw=0.8, ls="--", label=f"rank tolerance {idf.rtol:g}")
+    ax2.set_xlabel("index")
+    ax2.set_ylabel("singular value / largest")
+    ax2.set_title(f"scaled Jacobian: rank {idf.rank} of {len(idf.names)}, "
+                  f"cond {idf.condition_number:.3g}", fontsize=10)
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    return fig

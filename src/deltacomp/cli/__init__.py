@@ -13,7 +13,7 @@ from typing import Sequence
 from ..exceptions import DeltaCompError
 
 #: Command modules, in the order ``--help`` lists them.
-COMMAND_MODULES = ("kin",)
+COMMAND_MODULES = ("kin", "calibrate")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,322 @@
+"""``deltacomp calibrate`` (identify the errors from measurements), ``deltacomp calibrate plan``
+(choose measurement poses) and ``deltacomp simulate-measurements`` (synthetic measurement files).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..calibration import (
+    DISTANCE_COLUMNS,
+    LOSSES,
+    POSITION_COLUMNS,
+    InstrumentFrame,
+    Workspace,
+    calibrate,
+    parameter_unit,
+    plan_poses,
+    random_poses,
+    read_measurements,
+    resolve_names,
+    simulate_distances,
+    simulate_positions,
+)
+from ..exceptions import DeltaCompError, InputFileError, ParameterError
+from ..io import atomic_write_text, columns_from_arrays, write_csv
+from ._common import THETA_COLUMNS, add_robot_option, read_angles, robot_from_args
+
+_FIT_HELP = (
+    "parameters to fit, comma-separated: per-chain names (da_2), sources for all chains (da), dd, "
+    "frame_tx..frame_rz, 'frame'; default: every identifiable parameter"
+)
+
+
+def _add_fit_options(p: argparse.ArgumentParser, *, required: bool) -> None:
+    add_robot_option(p, "paper")
+    p.add_argument("--in", dest="inp", action="append", required=required, metavar="MEAS.csv",
+                   help="measurements: theta1_deg,theta2_deg,theta3_deg,x_mm,y_mm,z_mm[,sigma_mm] or "
+                   "thetaA1_deg..thetaA3_deg,thetaB1_deg..thetaB3_deg,distance_mm[,sigma_mm]; "
+                   "repeat to combine files")
+    p.add_argument("--out", required=required, metavar="CALIBRATED.toml",
+                   help="calibrated robot file (same schema as --robot)")
+    p.add_argument("--report", metavar="REPORT.json",
+                   help="JSON report: estimates and standard errors, rank, condition number, "
+                   "unidentifiable combinations, residuals, outliers")
+    p.add_argument("--fit", metavar="NAMES", help=_FIT_HELP)
+    p.add_argument("--frame", action="store_true",
+                   help="also fit the rigid transform from the robot to the instrument frame")
+    p.add_argument("--loss", choices=LOSSES, default="linear",
+                   help="least-squares loss; soft_l1 or huber resist outliers (default linear)")
+    p.add_argument("--bound", action="append", default=[], metavar="NAME_UNIT=LO:HI",
+                   help="bound a fitted parameter, unit in the name: da_mm=-0.5:0.5, "
+                   "dtheta_1_rad=-0.05:0.05, dalpha_deg=-1:1 (repeatable)")
+    p.add_argument("--max-deviation-mm", type=float, default=None,
+                   help="reject rows farther than this from the start robot's prediction "
+                   "(default a/4)")
+    p.add_argument("--outlier-probability", type=float, default=1e-3,
+                   help="false-alarm probability per row of the outlier test (default 0.001)")
+    p.add_argument("--compare-error-map", action="store_true",
+                   help="add a 5-fold comparison of the error map with the calibrated model to the "
+                   "report (position rows)")
+    p.add_argument("--plot", metavar="FILE.png", help="residual and singular-value plot (.png also writes .svg)")
+
+
+def _add_plan_options(p: argparse.ArgumentParser) -> None:
+    add_robot_option(p, "paper")
+    p.add_argument("--n", type=int, default=30, help="number of poses (default 30)")
+    p.add_argument("--out", required=True, metavar="POSES.csv",
+                   help="poses: pose,theta1_deg,theta2_deg,theta3_deg,x_nominal_mm,y_nominal_mm,z_nominal_mm")
+    p.add_argument("--report", metavar="PLAN.json", help="JSON: conditioning of the plan and of random poses")
+    p.add_argument("--criterion", choices=["D", "E"], default="D",
+                   help="D: maximise log det of the information matrix (default); E: its smallest "
+                   "singular value")
+    p.add_argument("--fit", metavar="NAMES", help=_FIT_HELP)
+    p.add_argument("--frame", action="store_true", help="plan for a fit with an instrument frame")
+    p.add_argument("--candidates", type=int, default=2000, help="random candidate poses (default 2000)")
+    p.add_argument("--random-sets", type=int, default=50,
+                   help="random pose sets of the same size to compare with (default 50)")
+    p.add_argument("--noise-mm", type=float, default=0.01,
+                   help="measurement noise for the predicted accuracy (default 0.01)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    _add_workspace_options(p)
+
+
+def _add_workspace_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--radius-mm", type=float, help="workspace cylinder radius (default a/2)")
+    p.add_argument("--y-min-mm", type=float, help="workspace lowest y (default -(c + 0.8 a + d))")
+    p.add_argument("--y-max-mm", type=float, help="workspace highest y (default -(c + d))")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        help="identify the robot's errors from measured positions or distances; 'plan' chooses poses",
+        description="deltacomp calibrate [--robot NOMINAL.toml] --in MEAS.csv --out CALIBRATED.toml "
+        "[--report REPORT.json] [--fit NAMES] [--frame] [--loss linear|soft_l1|huber]: fit the "
+        "identifiable error parameters by nonlinear least squares and write a robot file of the same "
+        "schema. 'deltacomp calibrate plan --n 30 --out POSES.csv' chooses measurement poses.",
+    )
+    _add_fit_options(p, required=False)
+    p.set_defaults(func=run_fit, action="fit")
+    actions = p.add_subparsers(dest="action", metavar="[plan|fit]")
+    fp = actions.add_parser("fit", help="the same as plain 'calibrate'")
+    _add_fit_options(fp, required=True)
+    fp.set_defaults(func=run_fit)
+    pp = actions.add_parser(
+        "plan",
+        help="choose well-conditioned measurement poses",
+        description="Choose measurement poses inside the workspace that maximise the log det (D) or "
+        "the smallest singular value (E) of the identification information matrix, and compare "
+        "the conditioning with random poses of the same number.",
+    )
+    _add_plan_options(pp)
+    pp.set_defaults(func=run_plan)
+
+    s = sub.add_parser(
+        "simulate-measurements",
+        help="synthetic measurement file of a robot: positions or distances with noise",
+        description="Simulate what an instrument would measure on the robot --robot (the actual one, "
+        "with its errors): tool positions at the poses of --poses (a CSV with theta1_deg.."
+        "theta3_deg, e.g. from 'calibrate plan') or at --random N random poses, with normal noise "
+        "per coordinate; or, with --distances N, distances between N random pairs of those poses.",
+    )
+    add_robot_option(s, "paper-table2")
+    src = s.add_mutually_exclusive_group(required=True)
+    src.add_argument("--poses", metavar="POSES.csv", help="commanded poses (theta1_deg..theta3_deg)")
+    src.add_argument("--random", type=int, metavar="N", help="N random poses in the workspace")
+    s.add_argument("--distances", type=int, metavar="PAIRS",
+                   help="write distance rows between PAIRS random pairs of the poses instead of positions")
+    s.add_argument("--noise-mm", type=float, default=0.01, help="normal noise sigma (default 0.01)")
+    s.add_argument("--outliers", type=float, default=0.0, metavar="FRACTION",
+                   help="fraction of rows given a gross error (default 0)")
+    s.add_argument("--outlier-mm", type=float, nargs=2, default=[2.0, 8.0], metavar=("LO", "HI"),
+                   help="size range of the gross errors (default 2 8)")
+    s.add_argument("--frame-mm", type=float, nargs=3, metavar=("TX", "TY", "TZ"),
+                   help="instrument frame: where the robot's origin is, in instrument coordinates")
+    s.add_argument("--frame-deg", type=float, nargs=3, metavar=("RX", "RY", "RZ"),
+                   help="instrument frame rotation, x-y-z Euler angles (extrinsic) in deg")
+    s.add_argument("--no-sigma", action="store_true", help="do not write the sigma_mm column")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--out", required=True, metavar="MEAS.csv", help="measurement CSV ('-' = stdout)")
+    _add_workspace_options(s)
+    s.set_defaults(func=run_simulate)
+
+
+# --------------------------------------------------------------------------- helpers
+def _check_out_dirs(*paths: str | None) -> None:
+    for p in paths:
+        if p and p != "-":
+            d = Path(p).parent
+            if str(d) and not d.is_dir():
+                raise InputFileError(f"{p}: the output folder {d} does not exist")
+
+
+def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
+    out: dict[str, tuple[float, float]] = {}
+    for item in items:
+        try:
+            key, rng = item.split("=", 1)
+            lo_s, hi_s = rng.split(":", 1)
+            lo, hi = float(lo_s), float(hi_s)
+        except ValueError:
+            raise ParameterError(f"--bound {item!r}: expected NAME_UNIT=LO:HI, e.g. da_mm=-0.5:0.5") from None
+        name, _, unit = key.strip().rpartition("_")
+        if unit not in ("mm", "rad", "deg") or not name:
+            raise ParameterError(f"--bound {item!r}: the name needs a unit suffix _mm, _rad or _deg (da_mm, dtheta_1_rad)")
+        names = resolve_names([name], frame=True) or []
+        units = {parameter_unit(n) for n in names}
+        want = units.pop() if len(units) == 1 else None
+        if unit == "deg" and want == "rad":
+            lo, hi = math.radians(lo), math.radians(hi)
+        elif unit != want:
+            raise ParameterError(f"--bound {item!r}: {name} is in {want}, not {unit}")
+        out[name] = (lo, hi)
+    return out
+
+
+def _print(text: str, to_stderr: bool) -> None:
+    print(text, file=sys.stderr if to_stderr else sys.stdout)
+
+
+def _workspace(args: argparse.Namespace, robot) -> Workspace:
+    d = Workspace.default(robot)
+    return Workspace(
+        d.radius_mm if args.radius_mm is None else args.radius_mm,
+        d.y_min_mm if args.y_min_mm is None else args.y_min_mm,
+        d.y_max_mm if args.y_max_mm is None else args.y_max_mm,
+    )
+
+
+# --------------------------------------------------------------------------- calibrate
+def run_fit(args: argparse.Namespace) -> int:
+    if not args.inp or not args.out:
+        missing = [o for o, v in (("--in", args.inp), ("--out", args.out)) if not v]
+        raise DeltaCompError(
+            f"the following arguments are required: {', '.join(missing)} "
+            "(or use 'deltacomp calibrate plan ...' to plan poses)"
+        )
+    _check_out_dirs(args.out, args.report, args.plot)
+    robot = robot_from_args(args)
+    meas = read_measurements(*args.inp)
+    res = calibrate(
+        robot, meas, fit=args.fit, frame=args.frame, loss=args.loss, bounds=_parse_bounds(args.bound),
+        max_deviation_mm=args.max_deviation_mm, outlier_probability=args.outlier_probability,
+    )
+    report = res.to_dict()
+    report["robot_in"] = str(args.robot)
+    report["measurements"] = {"files": list(args.inp), "position_rows": meas.n_positions,
+                              "distance_rows": meas.n_distances}
+    if args.compare_error_map:
+        from ..errormap import compare_with_model
+
+        cmp = compare_with_model(robot, meas, calibrate_options={"fit": args.fit, "loss": args.loss})
+        report["error_map_comparison"] = cmp.to_dict()
+    fig = None
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from ..plotting import plot_calibration
+
+        fig = plot_calibration(res)
+    text = json.dumps(report, indent=2, allow_nan=False)
+    # everything computed: write
+    res.robot.to_toml(args.out)
+    written = [args.out]
+    if args.report:
+        atomic_write_text(args.report, text + "\n")
+        written.append(args.report)
+    if fig is not None:
+        from ..plotting import save_figure
+
+        written += [str(f) for f in save_figure(fig, args.plot)]
+    print(res.summary())
+    if args.compare_error_map:
+        c = report["error_map_comparison"]
+        print(f"error map vs model (5-fold, held-out rows): map RMS {c['map_rms_mm']:.4g} mm, "
+              f"model RMS {c['model_rms_mm']:.4g} mm")
+    print("wrote " + ", ".join(written))
+    return 0
+
+
+# --------------------------------------------------------------------------- plan
+def run_plan(args: argparse.Namespace) -> int:
+    _check_out_dirs(args.out, args.report)
+    robot = robot_from_args(args)
+    if args.n < 1:
+        raise ParameterError(f"--n must be positive, got {args.n}")
+    plan = plan_poses(
+        robot, args.n, fit=args.fit, frame=args.frame, criterion=args.criterion,
+        workspace=_workspace(args, robot), n_candidates=args.candidates, n_random=args.random_sets,
+        noise_mm=args.noise_mm, seed=args.seed,
+    )
+    deg = np.degrees(plan.theta)
+    rows = [[k + 1, *map(float, deg[k]), *map(float, plan.points[k])] for k in range(len(deg))]
+    comment = ("deltacomp calibrate plan: measure the tool at these commanded angles\n"
+               + plan.summary().replace("\n  ", "\n"))
+    text = json.dumps(plan.to_dict(), indent=2, allow_nan=False) if args.report else None
+    write_csv(args.out, ["pose", *THETA_COLUMNS, "x_nominal_mm", "y_nominal_mm", "z_nominal_mm"], rows,
+              comment=comment)
+    if text is not None:
+        atomic_write_text(args.report, text + "\n")
+    _print(plan.summary(), args.out == "-")
+    return 0
+
+
+# --------------------------------------------------------------------------- simulate
+def run_simulate(args: argparse.Namespace) -> int:
+    _check_out_dirs(args.out)
+    robot = robot_from_args(args)
+    rng = np.random.default_rng(args.seed)
+    table = None
+    if args.poses:
+        table, theta = read_angles(args.poses)
+    else:
+        if args.random < 1:
+            raise ParameterError(f"--random must be positive, got {args.random}")
+        theta = random_poses(robot.nominal(), args.random, rng, _workspace(args, robot))
+    if args.noise_mm < 0:
+        raise ParameterError(f"--noise-mm must be >= 0, got {args.noise_mm}")
+    frame = None
+    if args.frame_mm is not None or args.frame_deg is not None:
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_euler("xyz", args.frame_deg or [0, 0, 0], degrees=True).as_matrix()
+        t = np.asarray(args.frame_mm or [0, 0, 0], float)
+        frame = InstrumentFrame(np.concatenate([R.T @ t, np.zeros(3)]), R)
+    what = f"robot {args.robot}, noise {args.noise_mm} mm per coordinate, seed {args.seed}"
+    if args.distances is not None:
+        if args.distances < 1 or len(theta) < 2:
+            raise ParameterError("--distances needs a positive number of pairs and at least 2 poses")
+        if frame is not None:
+            raise ParameterError("--frame-mm/--frame-deg apply to positions; distances do not depend on a frame")
+        pairs = np.array([rng.choice(len(theta), 2, replace=False) for _ in range(args.distances)])
+        sim = simulate_distances(robot, theta[pairs[:, 0]], theta[pairs[:, 1]], noise_mm=args.noise_mm,
+                                 rng=rng, outlier_fraction=args.outliers, outlier_mm=tuple(args.outlier_mm))
+        m = sim.measurements
+        names = DISTANCE_COLUMNS
+        arrays = [*np.degrees(m.theta_a).T, *np.degrees(m.theta_b).T, m.distance]
+        table = None
+    else:
+        sim = simulate_positions(robot, theta, noise_mm=args.noise_mm, rng=rng,
+                                 outlier_fraction=args.outliers, outlier_mm=tuple(args.outlier_mm), frame=frame)
+        m = sim.measurements
+        names = POSITION_COLUMNS
+        arrays = [*np.degrees(m.theta).T, *m.points.T]
+    if not args.no_sigma and args.noise_mm > 0:
+        names = names + ["sigma_mm"]
+        arrays.append(m.sigma if args.distances is None else m.distance_sigma)
+    cols, rows = columns_from_arrays(table, names, arrays)
+    comment = f"deltacomp simulate-measurements: {what}"
+    if frame is not None:
+        comment += f"; instrument frame {args.frame_mm or [0, 0, 0]} mm, {args.frame_deg or [0, 0, 0]} deg"
+    if sim.outlier_rows.size:
+        comment += "\noutlier data rows (1-based): " + " ".join(str(int(r) + 1) for r in sim.outlier_rows)
+    write_csv(args.out, cols, rows, comment=comment)
+    return 0
