@@ -61,20 +61,20 @@ class ErrorMapCompensation:
 
     Attributes
     ----------
-    targets : ndarray, (n, 3), mm
-    theta : ndarray, (n, 3), rad
+    targets : ndarray, (..., 3), mm
+    theta : ndarray, (..., 3), rad
         Driving angles to command (nominal inverse of ``intended``).
-    theta_nominal : ndarray, (n, 3), rad
+    theta_nominal : ndarray, (..., 3), rad
         Uncompensated angles (nominal inverse of the targets).
-    intended : ndarray, (n, 3), mm
+    intended : ndarray, (..., 3), mm
         ``Q`` with ``Q + e(Q) = target``.
-    predicted_error_mm : ndarray, (n, 3)
+    predicted_error_mm : ndarray, (..., 3)
         The map's error at the uncompensated command, ``e(target)``.
-    residual_mm : ndarray, (n,)
+    residual_mm : ndarray, (...)
         ``|Q + e(Q) - target|`` at the end of the iteration (the map's own consistency).
-    iterations : ndarray of int, (n,)
-    converged : ndarray of bool, (n,)
-    inside : ndarray of bool, (n,)
+    iterations : ndarray of int, (...)
+    converged : ndarray of bool, (...)
+    inside : ndarray of bool, (...)
         Target inside the convex hull of the measured points (outside, the map extrapolates).
     """
 
@@ -148,12 +148,15 @@ class ErrorMap:
 
     def compensate(self, targets: ArrayLike, *, tol_mm: float = 1e-9, max_iter: int = 50,
                    unreachable: str = "raise") -> ErrorMapCompensation:
-        """Driving angles that put the actual tool on ``targets (n, 3)`` mm according to the map.
+        """Driving angles that put the actual tool on ``targets (..., 3)`` mm according to the map
+        (every array of the result keeps the batch shape).
 
         Raises :class:`~deltacomp.UnreachableError` if an intended position is outside the
         nominal robot's reach (``unreachable='nan'`` gives NaN angles there instead).
         """
-        P = as_batch3(targets, "targets").reshape(-1, 3)
+        P_in = as_batch3(targets, "targets")
+        batch = P_in.shape[:-1]
+        P = P_in.reshape(-1, 3)
         e0 = self.error(P)
         Q = P - e0
         n = len(P)
@@ -174,10 +177,12 @@ class ErrorMap:
         if unreachable == "raise":
             inv.raise_if_unreachable(Q)
         nominal = solve_inverse(P, self.robot.chains())
+        v3 = lambda a: a.reshape(batch + (3,))  # noqa: E731
+        v1 = lambda a: a.reshape(batch)  # noqa: E731
         return ErrorMapCompensation(
-            targets=P, theta=inv.theta, theta_nominal=nominal.theta, intended=Q,
-            predicted_error_mm=e0, residual_mm=resid, iterations=it, converged=converged,
-            inside=self.inside(P),
+            targets=P_in, theta=v3(inv.theta), theta_nominal=v3(nominal.theta), intended=v3(Q),
+            predicted_error_mm=v3(e0), residual_mm=v1(resid), iterations=v1(it),
+            converged=v1(converged), inside=v1(self.inside(P)),
         )
 
     def to_dict(self) -> dict[str, Any]:
