@@ -35,6 +35,18 @@ from .kinematics import (
 )
 from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
 from .trajectory import paper_trajectory, paper_times
+from .calibration import (
+    CalibrationResult,
+    Identifiability,
+    MeasurementError,
+    Measurements,
+    PosePlan,
+    calibrate,
+    identifiability,
+    plan_poses,
+    read_measurements,
+)
+from .errormap import ErrorMap, build_error_map, compare_with_model
 
 __version__ = "0.1.0"
 
@@ -68,4 +80,17 @@ __all__ = [
     "solve_forward",
     "solve_inverse",
     "transfer_coefficients",
+    # calibration (issue 5)
+    "CalibrationResult",
+    "ErrorMap",
+    "Identifiability",
+    "MeasurementError",
+    "Measurements",
+    "PosePlan",
+    "build_error_map",
+    "calibrate",
+    "compare_with_model",
+    "identifiability",
+    "plan_poses",
+    "read_measurements",
 ]
