@@ -177,3 +177,17 @@ def test_usage_errors(files, tmp_path, capsys):
     assert exc.value.code == 2
     assert run("calibrate", "plan", "--n", 4, "--out", tmp_path / "p.csv") == 1
     assert "at least 6 poses" in capsys.readouterr().err and not (tmp_path / "p.csv").exists()
+
+
+def test_options_before_the_action_word_are_kept(tmp_path):
+    """`calibrate --robot R.toml plan ...` plans for R.toml (a smaller robot: workspace radius a/2)."""
+    r = tmp_path / "small.toml"
+    dc.DeltaRobot(a=150.0, c=300.0).to_toml(r)
+    p = tmp_path / "p.csv"
+    assert run("calibrate", "--robot", r, "plan", "--n", 10, "--candidates", 300, "--random-sets", 5,
+               "--out", p) == 0
+    head, rows = read(p)
+    xz = np.array([[float(row[4]), float(row[6])] for row in rows])
+    assert np.hypot(xz[:, 0], xz[:, 1]).max() <= 75.0 + 1e-9
+    y = np.array([float(row[5]) for row in rows])
+    assert y.max() <= -300.0 + 1e-9

@@ -43,7 +43,7 @@ column instead of rescaling rounding noise to unit norm.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -53,14 +53,21 @@ from numpy.typing import ArrayLike, NDArray
 from .error_models import parameter_jacobian, parameter_units
 from .exceptions import (
     ConvergenceError,
-    DeltaCompError,
     InputFileError,
     ParameterError,
     UnreachableError,
 )
 from .geometry import PER_CHAIN_SOURCES, DeltaRobot, ErrorParams
 from .io import CsvTable, read_csv
-from .kinematics import FORWARD_REASONS, as_batch3, conditioning, describe_chain_reasons, solve_forward, solve_inverse
+from .kinematics import (
+    FORWARD_REASONS,
+    as_batch3,
+    conditioning,
+    describe_chain_reasons,
+    rot,
+    solve_forward,
+    solve_inverse,
+)
 
 __all__ = [
     "POSITION_COLUMNS",
@@ -445,12 +452,8 @@ def resolve_names(spec: str | Iterable[str] | None, *, frame: bool = False) -> l
 
 # =========================================================================== instrument frame
 def _rot3(axis: int, angle: float) -> NDArray[np.float64]:
-    c, s = math.cos(angle), math.sin(angle)
-    i, j = {0: (1, 2), 1: (2, 0), 2: (0, 1)}[axis]
-    R = np.eye(3)
-    R[i, i] = R[j, j] = c
-    R[i, j], R[j, i] = -s, s
-    return R
+    """3x3 rotation about axis 0/1/2 (x/y/z), the upper block of :func:`kinematics.rot`."""
+    return rot("xyz"[axis], angle)[:3, :3]
 
 
 def _drot3(axis: int, angle: float) -> NDArray[np.float64]:
@@ -1399,7 +1402,10 @@ def calibrate(
         return np.concatenate([np.repeat(rows_p, 3), rows_d])
 
     def fun(x):
-        return model.residuals(expand(x))[mask]
+        try:
+            return model.residuals(expand(x))[mask]
+        except ConvergenceError:  # a trial step left the assembly mode: trf shrinks its region
+            return np.full(int(mask.sum()), np.nan)
 
     def jac(x):
         return model.jacobian(expand(x))[mask][:, fidx]

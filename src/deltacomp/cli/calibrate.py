@@ -106,7 +106,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_fit, action="fit")
     actions = p.add_subparsers(dest="action", metavar="[plan|fit]")
     fp = actions.add_parser("fit", help="the same as plain 'calibrate'")
-    _add_fit_options(fp, required=True)
+    _add_fit_options(fp, required=False)
+    _inherit_parent_values(fp, p)
     fp.set_defaults(func=run_fit)
     pp = actions.add_parser(
         "plan",
@@ -116,6 +117,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "the conditioning with random poses of the same number.",
     )
     _add_plan_options(pp)
+    _inherit_parent_values(pp, p)
     pp.set_defaults(func=run_plan)
 
     s = sub.add_parser(
@@ -149,6 +151,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------- helpers
+def _inherit_parent_values(sub: argparse.ArgumentParser, parent: argparse.ArgumentParser) -> None:
+    """Options of ``sub`` that ``parent`` also has do not reset the parent's value when not given
+    after the action word (``calibrate --robot R.toml plan`` keeps R.toml)."""
+    shared = {a.dest for a in parent._actions} - {"help"}
+    for action in sub._actions:
+        if action.dest in shared:
+            action.default = argparse.SUPPRESS
+
+
 def _check_out_dirs(*paths: str | None) -> None:
     for p in paths:
         if p and p != "-":
@@ -247,6 +258,8 @@ def run_fit(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- plan
 def run_plan(args: argparse.Namespace) -> int:
+    if args.inp:
+        raise ParameterError("--in belongs to 'calibrate' (fitting), not to 'calibrate plan'")
     _check_out_dirs(args.out, args.report)
     robot = robot_from_args(args)
     if args.n < 1:
