@@ -126,7 +126,7 @@ def test_positions_target_rms_and_honest_standard_errors(nominal, plan30):
     z = (res.estimate_vector() - res.base_values(true.errors)) / res.std_errors()
     assert np.all(np.abs(z) < 3.0), z
     assert res.after.position_rms_mm < 0.03 < res.before.position_rms_mm
-    assert not res.outliers  # (false-alarm probability 1e-3 per row)
+    assert not res.outliers  # (false-alarm probability 1e-4 per row)
 
 
 def test_standard_errors_are_calibrated_over_many_fits(nominal, plan30):

@@ -114,3 +114,10 @@ def test_bad_input(setup):
         emap.compensate([[0.0, -2000.0, 0.0]])
     with pytest.raises(cal.MeasurementError, match="needs at least 10 position rows"):
         em.compare_with_model(nominal, m.subset(np.arange(8)))
+
+
+def test_comparison_excludes_rows(setup):
+    nominal, _, m = setup
+    sub = m.subset(np.arange(40))
+    c = em.compare_with_model(nominal, sub, exclude=[0, 1, 2])
+    assert c.n_rows == 37 and c.map_errors_mm.shape == (37,)

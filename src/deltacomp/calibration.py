@@ -1298,7 +1298,7 @@ def calibrate(
     loss: str = "linear",
     f_scale: float | None = None,
     rtol: float = 1e-8,
-    outlier_probability: float = 1e-3,
+    outlier_probability: float = 1e-4,
     refit_inliers: bool = True,
     max_deviation_mm: float | None = None,
     max_nfev: int = 200,
@@ -1333,7 +1333,8 @@ def calibrate(
     rtol : float
         Numerical-rank tolerance of the identifiability analysis.
     outlier_probability : float
-        Probability that an ordinary row is flagged as an outlier.
+        Probability that an ordinary row is flagged as an outlier (default 1e-4: a row needs a
+        residual of about 4.6 sigma per coordinate, 3.9 sigma for a distance).
     max_deviation_mm : float, optional
         Rows farther than this from the start robot's prediction are rejected as bad input
         (default a quarter of the driving-arm length).

@@ -305,6 +305,8 @@ class CompensationComparison:
     Attributes
     ----------
     folds : int
+    n_rows : int
+        Position rows compared (after ``exclude``).
     nominal_rms_mm, map_rms_mm, model_rms_mm : float
         RMS of the 3-D prediction error over the held-out rows.
     nominal_max_mm, map_max_mm, model_max_mm : float
@@ -313,6 +315,7 @@ class CompensationComparison:
     """
 
     folds: int
+    n_rows: int
     nominal_rms_mm: float
     map_rms_mm: float
     model_rms_mm: float
@@ -325,7 +328,7 @@ class CompensationComparison:
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in (
-            "folds", "nominal_rms_mm", "nominal_max_mm", "map_rms_mm", "map_max_mm", "model_rms_mm",
+            "folds", "n_rows", "nominal_rms_mm", "nominal_max_mm", "map_rms_mm", "map_max_mm", "model_rms_mm",
             "model_max_mm")} | {"method": "k-fold cross-validation: each predictor built on the other "
                                 "folds predicts the held-out measured positions"}
 
@@ -346,16 +349,22 @@ def compare_with_model(
     seed: int = 0,
     map_options: Mapping[str, Any] | None = None,
     calibrate_options: Mapping[str, Any] | None = None,
+    exclude: ArrayLike | None = None,
 ) -> CompensationComparison:
     """Compare the error map with the calibrated model on the same position measurements.
 
     ``map_options`` go to :func:`build_error_map`, ``calibrate_options`` to
     :func:`~deltacomp.calibration.calibrate` (without a frame: both predict in the robot frame).
+    ``exclude``: indices of position rows to leave out entirely (e.g. the outliers of a robust
+    calibration, which would otherwise dominate both held-out RMS values).
     """
-    n = measurements.n_positions
+    keep = np.ones(measurements.n_positions, bool)
+    if exclude is not None:
+        keep[np.asarray(exclude, dtype=np.int64)] = False
+    pos_only = measurements.subset(keep, np.zeros(measurements.n_distances, bool))
+    n = pos_only.n_positions
     if n < 2 * folds:
         raise MeasurementError(f"{folds}-fold comparison needs at least {2 * folds} position rows, got {n}")
-    pos_only = measurements.subset(distances=np.zeros(measurements.n_distances, bool))
     nominal = robot.nominal()
     e_nom = np.linalg.norm(nominal.forward(pos_only.theta) - pos_only.points, axis=-1)
     e_map = np.full(n, np.nan)
@@ -379,6 +388,7 @@ def compare_with_model(
 
     return CompensationComparison(
         folds=folds,
+        n_rows=n,
         nominal_rms_mm=rms(e_nom), map_rms_mm=rms(e_map), model_rms_mm=rms(e_mod),
         nominal_max_mm=float(e_nom.max()), map_max_mm=float(e_map.max()), model_max_mm=float(e_mod.max()),
         nominal_errors_mm=e_nom, map_errors_mm=e_map, model_errors_mm=e_mod,

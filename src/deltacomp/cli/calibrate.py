@@ -59,8 +59,8 @@ def _add_fit_options(p: argparse.ArgumentParser, *, required: bool) -> None:
     p.add_argument("--max-deviation-mm", type=float, default=None,
                    help="reject rows farther than this from the start robot's prediction "
                    "(default a/4)")
-    p.add_argument("--outlier-probability", type=float, default=1e-3,
-                   help="false-alarm probability per row of the outlier test (default 0.001)")
+    p.add_argument("--outlier-probability", type=float, default=1e-4,
+                   help="false-alarm probability per row of the outlier test (default 0.0001)")
     p.add_argument("--compare-error-map", action="store_true",
                    help="add a 5-fold comparison of the error map with the calibrated model to the "
                    "report (position rows)")
@@ -226,7 +226,8 @@ def run_fit(args: argparse.Namespace) -> int:
     if args.compare_error_map:
         from ..errormap import compare_with_model
 
-        cmp = compare_with_model(robot, meas, calibrate_options={"fit": args.fit, "loss": args.loss})
+        cmp = compare_with_model(robot, meas, calibrate_options={"fit": args.fit, "loss": args.loss},
+                                 exclude=[o.index for o in res.outliers if o.kind == "position"])
         report["error_map_comparison"] = cmp.to_dict()
     fig = None
     if args.plot:
