@@ -1100,7 +1100,8 @@ class CalibrationResult:
     dof : int
         Degrees of freedom ``equations - fitted`` (inlier rows).
     before, after : ResidualStats
-        Residuals of the start robot (with the first frame alignment) and of the calibrated one.
+        Residuals of the start robot (with the first frame alignment) over all rows, and of the
+        calibrated one over the rows of the final fit (outlier rows left out by a robust loss).
     position_residuals_mm : ndarray, (n, 3)
         ``predicted - measured`` after the fit.
     distance_residuals_mm : ndarray, (m,)
