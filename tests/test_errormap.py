@@ -121,3 +121,12 @@ def test_comparison_excludes_rows(setup):
     sub = m.subset(np.arange(40))
     c = em.compare_with_model(nominal, sub, exclude=[0, 1, 2])
     assert c.n_rows == 37 and c.map_errors_mm.shape == (37,)
+
+
+def test_predictor_callable(setup):
+    nominal, _, m = setup
+    emap = em.build_error_map(nominal, m.subset(np.arange(50)))
+    f = emap.predictor()
+    q = random_workspace_points(np.random.default_rng(2), 7)
+    assert f.__name__ == "error-map"
+    np.testing.assert_array_equal(f(q), emap.error(q))

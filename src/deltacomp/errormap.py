@@ -130,6 +130,17 @@ class ErrorMap:
         flat = (p.reshape(-1, 3) - self._centre) / self._length
         return self._interp(flat).reshape(p.shape)
 
+    def predictor(self):
+        """The map as a compensation predictor: a callable ``Q (m, 3) mm -> dP (m, 3) mm`` (the
+        error of the robot commanded with the nominal inverse of ``Q``), named ``'error-map'``,
+        the form :func:`deltacomp.compensation.compensate` accepts."""
+
+        def error_map(q: NDArray[np.float64]) -> NDArray[np.float64]:
+            return self.error(q)
+
+        error_map.__name__ = "error-map"
+        return error_map
+
     def predict(self, theta: ArrayLike) -> NDArray[np.float64]:
         """Predicted actual tool position ``(..., 3)`` mm for commanded ``theta (..., 3)`` rad."""
         q = self.robot.forward(theta)
