@@ -35,6 +35,24 @@ from .kinematics import (
 )
 from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
 from .trajectory import paper_trajectory, paper_times
+from .sensitivity import (
+    ClearanceWorstCase,
+    ModelGap,
+    SourceRanking,
+    clearance_worst_case,
+    compare_models,
+    rank_sources,
+)
+from .compensation import (
+    PREDICTORS,
+    CompensationResult,
+    ErrorFit,
+    FitBasis,
+    compensate,
+    compensate_with_fit,
+    fit_errors,
+    published_paper_fit,
+)
 from .calibration import (
     CalibrationResult,
     Identifiability,
@@ -56,6 +74,7 @@ __all__ = [
     "PER_CHAIN_SOURCES",
     "MODELS",
     "ChainArrays",
+    "ClearanceWorstCase",
     "Conditioning",
     "ConvergenceError",
     "DeltaCompError",
@@ -64,11 +83,15 @@ __all__ = [
     "ForwardResult",
     "InputFileError",
     "InverseResult",
+    "ModelGap",
     "ParameterError",
     "RobotFileError",
     "ShapeError",
     "SingularPoseError",
+    "SourceRanking",
     "UnreachableError",
+    "clearance_worst_case",
+    "compare_models",
     "conditioning",
     "dh_chain",
     "load_robot",
@@ -77,9 +100,18 @@ __all__ = [
     "parameter_jacobian",
     "parameter_names",
     "position_error",
+    "rank_sources",
     "solve_forward",
     "solve_inverse",
     "transfer_coefficients",
+    "PREDICTORS",
+    "CompensationResult",
+    "ErrorFit",
+    "FitBasis",
+    "compensate",
+    "compensate_with_fit",
+    "fit_errors",
+    "published_paper_fit",
     # calibration (issue 5)
     "CalibrationResult",
     "ErrorMap",
