@@ -191,3 +191,28 @@ def test_options_before_the_action_word_are_kept(tmp_path):
     assert np.hypot(xz[:, 0], xz[:, 1]).max() <= 75.0 + 1e-9
     y = np.array([float(row[5]) for row in rows])
     assert y.max() <= -300.0 + 1e-9
+
+
+def test_compensate_with_error_map(tmp_path):
+    """`compensate --error-map MEAS.csv`: no model, the map from 200 measured poses of
+    paper-table2; the commands, driven on the actual robot, land near the targets."""
+    meas = tmp_path / "m.csv"
+    assert run("simulate-measurements", "--robot", "paper-table2", "--random", 200, "--seed", 5,
+               "--out", meas) == 0
+    targets = tmp_path / "t.csv"
+    assert run("trajectory", "paper", "--out", targets) == 0
+    out = tmp_path / "c.csv"
+    assert run("compensate", "--robot", "paper", "--error-map", meas, "--in", targets, "--out", out) == 0
+    head, rows = read(out)
+    assert head[-2:] == ["converged", "inside_measured_region"]
+    theta = np.radians([[float(r[head.index(c)]) for c in ("theta1_deg", "theta2_deg", "theta3_deg")]
+                        for r in rows])
+    P = np.array([[float(r[head.index(c)]) for c in ("x_mm", "y_mm", "z_mm")] for r in rows])
+    reached = dc.DeltaRobot.paper_table2().forward(theta)
+    err = np.linalg.norm(reached - P, axis=-1)
+    assert np.sqrt(np.mean(err**2)) < 0.05  # uncompensated: about 4 mm
+    before = np.array([float(r[head.index("error_before_mm")]) for r in rows])
+    assert np.all(before > 2.0) and all(r[head.index("converged")] == "true" for r in rows)
+    with pytest.raises(SystemExit) as exc:  # one predictor or the other, not both
+        run("compensate", "--error-map", meas, "--predictor", "exact", "--in", targets, "--out", tmp_path / "x.csv")
+    assert exc.value.code == 2 and not (tmp_path / "x.csv").exists()

@@ -24,9 +24,17 @@ OUTPUT_COLUMNS = NOMINAL_COLUMNS + THETA_COLUMNS + [
 
 
 def add_predictor_options(p: argparse.ArgumentParser) -> None:
-    """``--predictor``, ``--tol-mm``, ``--max-iter``."""
-    p.add_argument(
-        "--predictor", required=True, choices=list(PREDICTORS),
+    """``--predictor`` or ``--error-map``, ``--tol-mm``, ``--max-iter``."""
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument(
+        "--error-map", metavar="MEAS.csv",
+        help="predict the error with a map interpolated from measured positions "
+        "(theta1_deg,theta2_deg,theta3_deg,x_mm,y_mm,z_mm, as for 'calibrate'), no model; "
+        "--robot then only gives the nominal geometry, and error_before_mm / residual_mm are the "
+        "map's predictions (plus a column inside_measured_region)",
+    )
+    g.add_argument(
+        "--predictor", choices=list(PREDICTORS),
         help="error predictor of the iterative scheme (paper: eqs. 7-13 as published; linear: "
         "first-order closed loop; exact: forward kinematics of the actual robot), or direct: the "
         "actual robot's own inverse kinematics",
@@ -52,7 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "through, then " + ",".join(OUTPUT_COLUMNS) + ". theta*_deg is what to command; "
         "error_before_mm (uncompensated) and residual_mm (compensated) are the distances from the "
         "desired point evaluated with the exact model of the actual robot, whatever the "
-        "predictor, so they show what a predictor really achieves. A row that does not converge "
+        "predictor, so they show what a predictor really achieves (with --error-map, which "
+        "replaces the model by measurements, they are the map's predictions). A row that does not converge "
         "or leaves the workspace stops the command with its data row, and nothing is written.",
     )
     add_robot_option(p, "paper-table2")
@@ -84,12 +93,20 @@ def _failure_error(table: CsvTable, pts: np.ndarray, res: CompensationResult, ba
 def run_compensate(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
-    predictor = predictor_from_args(args, robot)
+    emap = None
+    if args.error_map:
+        from ..calibration import read_measurements
+        from ..errormap import build_error_map
+
+        emap = build_error_map(robot, read_measurements(args.error_map))
+    predictor = emap.predictor() if emap is not None else predictor_from_args(args, robot)
     res = compensate(robot, pts, predictor, tol=args.tol_mm, max_iter=args.max_iter,
                      on_failure="report")
-    # what the actual robot really does (exact model), before and after
-    before = position_error(robot, pts, "exact", unreachable="nan")
-    after = reached_exact(robot, np.where(np.isfinite(res.theta), res.theta, 0.0)) - pts
+    if emap is not None:  # no model of the actual robot: the map's own predictions
+        before, after = res.error_before, res.residual.copy()
+    else:  # what the actual robot really does (exact model), before and after
+        before = position_error(robot, pts, "exact", unreachable="nan")
+        after = reached_exact(robot, np.where(np.isfinite(res.theta), res.theta, 0.0)) - pts
     after[~np.isfinite(res.theta).all(axis=-1)] = np.nan
     why = {int(r): COMPENSATION_REASONS[int(res.reason[r])] for r in np.flatnonzero(res.failed)}
     cannot = res.converged & ~np.isfinite(after).all(axis=-1)
@@ -104,6 +121,9 @@ def run_compensate(args: argparse.Namespace) -> int:
               cmd_deg[:, 2], np.linalg.norm(before, axis=-1), np.linalg.norm(after, axis=-1),
               res.iterations, np.where(res.converged & ~cannot, "true", "false")]
     names = list(OUTPUT_COLUMNS)
+    if emap is not None:
+        names.append("inside_measured_region")
+        arrays.append(np.where(emap.inside(pts), "true", "false"))
     if args.allow_failures:
         names.append("reason")
         arrays.append(np.array([why.get(r, "converged") for r in range(len(pts))], dtype=object))
