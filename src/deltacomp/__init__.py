@@ -55,6 +55,18 @@ from .compensation import (
 )
 from .tolerance import MonteCarloResult, SourceTolerance, Tolerances, load_tolerances, run_monte_carlo
 from .workspace import GridSpec, accuracy_map, workspace_map
+from .calibration import (
+    CalibrationResult,
+    Identifiability,
+    MeasurementError,
+    Measurements,
+    PosePlan,
+    calibrate,
+    identifiability,
+    plan_poses,
+    read_measurements,
+)
+from .errormap import ErrorMap, build_error_map, compare_with_model
 
 __version__ = "0.1.0"
 
@@ -110,4 +122,17 @@ __all__ = [
     "compensate_with_fit",
     "fit_errors",
     "published_paper_fit",
+    # calibration (issue 5)
+    "CalibrationResult",
+    "ErrorMap",
+    "Identifiability",
+    "MeasurementError",
+    "Measurements",
+    "PosePlan",
+    "build_error_map",
+    "calibrate",
+    "compare_with_model",
+    "identifiability",
+    "plan_poses",
+    "read_measurements",
 ]
