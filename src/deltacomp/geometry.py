@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -279,10 +280,16 @@ class DeltaRobot:
 
     # ------------------------------------------------------------------ arrays for kernels
     def chains(self, *, nominal: bool = False) -> ChainArrays:
-        """Effective per-chain parameters as :class:`ChainArrays` of shape (3,) (``D``: (1,))."""
+        """Effective per-chain parameters as :class:`ChainArrays` of shape (3,) (``D``: (1,)).
+
+        Computed once per robot and cached (the arrays are read-only).
+        """
+        return self._chains_nominal if nominal else self._chains_actual
+
+    def _make_chains(self, nominal: bool) -> ChainArrays:
         e = ErrorParams() if nominal else self.errors
         f = lambda t: np.asarray(t, dtype=float)  # noqa: E731
-        return ChainArrays(
+        ch = ChainArrays(
             r1=self.r1 + f(e.dr1),
             r2=self.r2 + f(e.dr2),
             a=self.a + f(e.da) + f(e.Re),
@@ -291,6 +298,26 @@ class DeltaRobot:
             dtheta=f(e.dtheta),
             D=np.array([self.d + e.dd]),
         )
+        for arr in ch:
+            arr.flags.writeable = False
+        return ch
+
+    # cached_property writes the instance __dict__ directly, so the dataclass stays frozen, and
+    # the generated __eq__/__hash__ only look at the fields.
+    @cached_property
+    def _chains_actual(self) -> ChainArrays:
+        return self._make_chains(False)
+
+    @cached_property
+    def _chains_nominal(self) -> ChainArrays:
+        return self._make_chains(True)
+
+    @cached_property
+    def _kernel_table(self) -> np.ndarray:
+        """Flat parameter table of the compiled kernels (see ``kinematics.param_table``)."""
+        from .kinematics import param_table
+
+        return param_table(self.chains()).reshape(-1)
 
     # ------------------------------------------------------------------ kinematics
     def solve_inverse(self, points: ArrayLike, *, branch: str = "outward"):
@@ -306,9 +333,9 @@ class DeltaRobot:
         first unreachable indices and chains; ``'nan'`` returns NaN angles there instead (use
         :meth:`solve_inverse` for the ``reachable`` mask).
         """
-        from .kinematics import inverse
+        from .kinematics import robot_inverse
 
-        return inverse(points, self.chains(), branch=branch, unreachable=unreachable)
+        return robot_inverse(self, points, branch, unreachable)
 
     def solve_forward(self, theta: ArrayLike):
         """Full forward kinematics; see :func:`deltacomp.kinematics.solve_forward`."""
@@ -318,9 +345,9 @@ class DeltaRobot:
 
     def forward(self, theta: ArrayLike, *, unreachable: str = "raise"):
         """Tool position ``(..., 3)`` mm of this (actual) robot for commanded ``theta (..., 3)`` rad."""
-        from .kinematics import forward
+        from .kinematics import robot_forward
 
-        return forward(theta, self.chains(), unreachable=unreachable)
+        return robot_forward(self, theta, unreachable)
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict[str, dict[str, Any]]:

@@ -32,6 +32,7 @@ the elbows (the working branch).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,8 @@ __all__ = [
     "loop_vectors",
     "loop_jacobian",
     "conditioning",
+    "backend",
+    "set_backend",
 ]
 
 #: Reason codes of the per-chain ``reason`` arrays of inverse results.
@@ -75,6 +78,106 @@ FORWARD_REASONS = {
     2: "degenerate: the three elbow centres are collinear",
 }
 _BRANCHES = {"outward": -1.0, "inward": 1.0}
+
+# --------------------------------------------------------------------------- backends
+#: Environment variable that, set to anything but "" or "0" before the first kinematic call,
+#: keeps deltacomp on the NumPy reference path even when numba is installed.
+NO_NUMBA_ENV = "DELTACOMP_NO_NUMBA"
+_fast_mod = None  # the deltacomp._fast module, False for the NumPy path, None: not decided yet
+_fast_error: str | None = None
+
+
+def _fast():
+    """The compiled kernels module, or None on the NumPy path (decided on the first call)."""
+    global _fast_mod, _fast_error
+    if _fast_mod is None:
+        if os.environ.get(NO_NUMBA_ENV, "") not in ("", "0"):
+            _fast_mod, _fast_error = False, f"{NO_NUMBA_ENV} is set"
+        else:
+            try:
+                from . import _fast as mod
+            except ImportError as exc:  # numba missing or broken: the NumPy reference path
+                _fast_mod, _fast_error = False, f"numba not importable: {exc}"
+            else:
+                _fast_mod = mod
+    return _fast_mod or None
+
+
+def backend() -> str:
+    """``'numba'`` if the compiled kernels are in use, else ``'numpy'`` (the reference path).
+
+    The choice is made on the first kinematic call: numba if it imports and the environment
+    variable ``DELTACOMP_NO_NUMBA`` is unset (or ``0``); :func:`set_backend` overrides it.
+    """
+    return "numba" if _fast() is not None else "numpy"
+
+
+def set_backend(name: str | None) -> None:
+    """Select ``'numba'`` or ``'numpy'`` for the whole process; ``None`` decides afresh.
+
+    Raises
+    ------
+    ImportError
+        ``'numba'`` was asked for and numba cannot be imported.
+    """
+    global _fast_mod, _fast_error
+    if name is None:
+        _fast_mod = None
+    elif name == "numpy":
+        _fast_mod, _fast_error = False, "set_backend('numpy')"
+    elif name == "numba":
+        from . import _fast as mod
+
+        _fast_mod, _fast_error = mod, None
+    else:
+        raise ValueError(f"backend: expected 'numba', 'numpy' or None, got {name!r}")
+
+
+#: Number of parameters per chain of the kernels' parameter table, see :func:`param_table`.
+NPAR = 9
+
+
+def param_table(chains: ChainArrays) -> NDArray[np.float64]:
+    """The compiled kernels' parameter table of ``chains``: shape ``(..., 3, NPAR)`` float64.
+
+    Per chain: ``cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2`` (mm, rad, mm^2).
+
+    Raises
+    ------
+    ShapeError
+        The fields do not broadcast to ``(..., 3)``.
+    """
+    f = [np.asarray(v, dtype=np.float64) for v in chains]
+    try:
+        shape = np.broadcast_shapes(*(v.shape for v in f), (3,))
+    except ValueError:
+        raise ShapeError(
+            "chains: fields must broadcast to (..., 3); got shapes "
+            + ", ".join(f"{n} {v.shape}" for n, v in zip(ChainArrays._fields, f))
+        ) from None
+    if shape[-1] != 3:
+        raise ShapeError(f"chains: fields must broadcast to (..., 3), got {shape}")
+    r1, r2, a, c, alpha, dtheta, D = f
+    out = np.empty(shape + (NPAR,))
+    out[..., 0] = np.cos(alpha)
+    out[..., 1] = np.sin(alpha)
+    out[..., 2] = r2 - r1
+    out[..., 3] = a
+    out[..., 4] = c
+    out[..., 5] = dtheta
+    out[..., 6] = D
+    out[..., 7] = a * a
+    out[..., 8] = c * c
+    return out
+
+
+def _batch_shape(arr: NDArray, table: NDArray, what: str) -> tuple[int, ...]:
+    try:
+        return np.broadcast_shapes(arr.shape[:-1], table.shape[:-2])
+    except ValueError:
+        raise ShapeError(
+            f"{what} {arr.shape} and robot parameters {table.shape[:-1]} do not broadcast"
+        ) from None
 
 
 def as_batch3(x: ArrayLike, name: str) -> NDArray[np.float64]:
@@ -243,12 +346,35 @@ def solve_inverse(
     Parameters
     ----------
     points : array_like, (..., 3), mm
-        Desired tool positions.
+        Desired tool positions (any real dtype, any memory layout).
     chains : ChainArrays
-        Effective parameters (nominal or actual robot), broadcasting against ``(..., 3)``.
+        Effective parameters (nominal or actual robot), broadcasting against ``(..., 3)``; leading
+        dimensions index robots, e.g. ``(N, 1, 3)`` fields with ``(M, 3)`` points give
+        ``(N, M, 3)`` results.
     branch : {'outward', 'inward'}
         Elbow branch; 'outward' is the paper's.
+
+    Notes
+    -----
+    Runs the compiled kernels of :mod:`deltacomp._fast` when :func:`backend` is ``'numba'``,
+    else :func:`_reference_solve_inverse`; the two agree to about 1e-15 rad.
     """
+    p = as_batch3(points, "points")
+    if branch not in _BRANCHES:
+        raise ValueError(f"branch: expected one of {sorted(_BRANCHES)}, got {branch!r}")
+    fast = _fast()
+    if fast is None:
+        return _reference_solve_inverse(p, chains, branch=branch)
+    table = param_table(chains)
+    _batch_shape(p, table, "points")
+    th, th2, th3, reason, reach = fast.solve_inverse(p, table, _BRANCHES[branch])
+    return InverseResult(theta=th, theta2=th2, theta3=th3, reachable=reach, reason=reason)
+
+
+def _reference_solve_inverse(
+    points: ArrayLike, chains: ChainArrays, *, branch: str = "outward"
+) -> InverseResult:
+    """The plain NumPy implementation of :func:`solve_inverse` (the reference of the kernels)."""
     p = as_batch3(points, "points")
     if branch not in _BRANCHES:
         raise ValueError(f"branch: expected one of {sorted(_BRANCHES)}, got {branch!r}")
@@ -259,14 +385,14 @@ def solve_inverse(
     ty = y + chains.D
     tz = x * sa + z * ca
     a, c = chains.a, chains.c
-    k0 = tx - chains.r1 + chains.r2
+    k0 = tx + (chains.r2 - chains.r1)
     s3 = -tz / c
     lateral_ok = np.abs(s3) <= 1.0
     with np.errstate(invalid="ignore", divide="ignore"):
         th3 = np.arcsin(s3)
-        b0 = c * np.cos(th3)
-        rr = np.hypot(k0, ty)
-        E = 0.5 * (k0 * k0 + a * a + ty * ty - b0 * b0)
+        # (c cos th3)^2 = c^2 - tz^2: the same q as the compiled kernel, bit for bit
+        rr = np.sqrt(k0 * k0 + ty * ty)
+        E = 0.5 * (k0 * k0 + a * a + ty * ty - (c * c - tz * tz))
         q = E / (a * rr)
         th_act = -np.arctan2(ty, k0) + sign * np.arccos(q)
         th_act = np.arctan2(np.sin(th_act), np.cos(th_act))  # wrap to (-pi, pi]
@@ -365,8 +491,24 @@ def solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardResult:
     theta : array_like, (..., 3), rad
         Commanded driving angles (the driving error ``chains.dtheta`` is added).
     chains : ChainArrays
-        Effective parameters of the robot.
+        Effective parameters of the robot, broadcasting as in :func:`solve_inverse`.
+
+    Notes
+    -----
+    Compiled kernels when :func:`backend` is ``'numba'``, else :func:`_reference_solve_forward`.
     """
+    th = as_batch3(theta, "theta")
+    fast = _fast()
+    if fast is None:
+        return _reference_solve_forward(th, chains)
+    table = param_table(chains)
+    _batch_shape(th, table, "theta")
+    pts, reason, reach = fast.solve_forward(th, table)
+    return ForwardResult(points=pts, reachable=reach, reason=reason)
+
+
+def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardResult:
+    """The plain NumPy implementation of :func:`solve_forward` (the reference of the kernels)."""
     S = elbow_centres(theta, chains)
     c = np.broadcast_to(chains.c, S.shape[:-1])
     S1 = S[..., 0, :]
@@ -407,6 +549,54 @@ def forward(theta: ArrayLike, chains: ChainArrays, *, unreachable: str = "raise"
     if unreachable == "raise":
         res.raise_if_unreachable(theta)
     return res.points
+
+
+# --------------------------------------------------------------------------- one robot
+def _as_xyz(v) -> tuple[float, float, float] | None:
+    """Three Python floats if ``v`` is a plain length-3 vector (the single-point fast path)."""
+    t = type(v)
+    if t is np.ndarray:
+        if v.shape == (3,) and v.dtype.kind in "fiu":
+            return tuple(v.tolist())  # type: ignore[return-value]
+        return None
+    if (t is list or t is tuple) and len(v) == 3:
+        x, y, z = v
+        if type(x) in _SCALARS and type(y) in _SCALARS and type(z) in _SCALARS:
+            return float(x), float(y), float(z)
+    return None
+
+
+_SCALARS = (float, int, np.float64, np.float32, np.int64, np.int32)
+
+
+def robot_inverse(robot, points: ArrayLike, branch: str, unreachable: str) -> NDArray[np.float64]:
+    """:meth:`DeltaRobot.inverse <deltacomp.geometry.DeltaRobot.inverse>`: a single point of
+    shape (3,) goes straight to a compiled scalar kernel (about 1 us), anything else to
+    :func:`inverse`; both give the same bits."""
+    fast = _fast()
+    if fast is not None and branch in _BRANCHES:
+        xyz = _as_xyz(points)
+        if xyz is not None:
+            out = np.empty(3)
+            packed = fast.inverse_point(xyz[0], xyz[1], xyz[2], robot._kernel_table,
+                                        _BRANCHES[branch], out)
+            if not packed or unreachable == "nan":
+                return out
+    return inverse(points, robot.chains(), branch=branch, unreachable=unreachable)
+
+
+def robot_forward(robot, theta: ArrayLike, unreachable: str) -> NDArray[np.float64]:
+    """:meth:`DeltaRobot.forward <deltacomp.geometry.DeltaRobot.forward>`, with the same
+    single-point fast path as :func:`robot_inverse`."""
+    fast = _fast()
+    if fast is not None:
+        t = _as_xyz(theta)
+        if t is not None:
+            out = np.empty(3)
+            code = fast.forward_point(t[0], t[1], t[2], robot._kernel_table, out)
+            if not code or unreachable == "nan":
+                return out
+    return forward(theta, robot.chains(), unreachable=unreachable)
 
 
 # --------------------------------------------------------------------------- loop Jacobian

@@ -1,0 +1,557 @@
+"""Compiled (numba) kernels of the kinematics, error models and compensation.
+
+This module is imported lazily by :mod:`deltacomp.kinematics` (see
+:func:`deltacomp.kinematics.backend`); it imports numba and compiles on first use, with
+``cache=True`` so a second process loads the machine code from ``__pycache__``. The plain NumPy
+functions of :mod:`deltacomp.kinematics` stay the reference, and ``tests/test_fast.py`` checks
+these kernels against them.
+
+Why not just numba on the NumPy formulas: the inverse needs three inverse trigonometric functions
+per chain and the forward a sine and a cosine per chain. The libm calls numba emits for
+``math.atan2`` cost about 20 ns each on this machine and they stop LLVM from vectorising the loop;
+:func:`atan2` and :func:`sincos` below are branch-free polynomial versions (about 2 ns per value
+in a vectorised loop, within 2 ulp of libm), so the whole per-point computation vectorises.
+
+Layout
+------
+Every kernel works on flat float64 buffers. The robot parameters come as a *parameter table*
+(:func:`deltacomp.kinematics.param_table`), shape ``(..., 3, NPAR)``: per chain ``cos alpha, sin alpha, r2 - r1, a,
+c, dtheta, D, a^2, c^2``. The batch dimensions of all operands (points, table, ...) are
+broadcast and coalesced by :func:`layout` into at most two dimensions ``(A, B)``; each operand
+then has element strides ``(sA, sB)`` (0 along a broadcast dimension), and output record
+``a * B + b`` belongs to batch index ``(a, b)``. Work is split into blocks of ``BLOCK`` records
+along ``B``; the parallel drivers hand whole blocks to threads, so every record is computed by
+the same instructions whatever the number of threads.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = [
+    "NPAR",
+    "BLOCK",
+    "PARALLEL_MIN",
+    "layout",
+    "atan2",
+    "sincos",
+    "solve_inverse",
+    "solve_forward",
+    "exact_error",
+    "parameter_jacobian",
+    "compensate_exact",
+    "inverse_point",
+    "forward_point",
+    "compensate_point",
+]
+
+from .kinematics import NPAR  # cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
+
+BLOCK = 1024  # records per work unit of the drivers
+PARALLEL_MIN = 4096  # smaller batches run on one thread (thread start-up costs ~10 us)
+
+_OPTS = dict(cache=True, error_model="numpy", boundscheck=False)
+
+# ---------------------------------------------------------------------------- elementary functions
+# pi/2 split into three doubles (Cody-Waite): P1 and P2 have 33 significant bits, so k * P1 and
+# k * P2 are exact for |k| < 2**20; derived here from pi's decimal expansion.
+_PI = Fraction("3.14159265358979323846264338327950288419716939937510582097494459")
+
+
+def _trunc(fr: Fraction, bits: int) -> Fraction:
+    _, e = math.frexp(float(fr))
+    scale = Fraction(2) ** (bits - e)
+    return Fraction(math.floor(fr * scale)) / scale
+
+
+_P1 = _trunc(_PI / 2, 33)
+_P2 = _trunc(_PI / 2 - _P1, 33)
+PIO2_1, PIO2_2, PIO2_3 = float(_P1), float(_P2), float(_PI / 2 - _P1 - _P2)
+TWO_OVER_PI = float(2 / _PI)
+PI = math.pi
+HALF_PI = 0.5 * math.pi
+SINCOS_LIMIT = 2.0**19  # |x| beyond this: libm's sin/cos (exact argument reduction)
+# atan(j / 8), j = 0..8: the centres of the argument reduction of atan2
+_ATAN_TABLE = np.array([math.atan(j / 8.0) for j in range(9)])
+# Taylor coefficients of atan(u) / u in u^2 (|u| <= 1/16: the 8th term is below 1e-19)
+_A3, _A5, _A7, _A9, _A11, _A13 = -1 / 3, 1 / 5, -1 / 7, 1 / 9, -1 / 11, 1 / 13
+# Taylor coefficients of sin and cos on |r| <= pi/4 (remainders below 1e-19)
+_S = [(-1) ** k / math.factorial(2 * k + 1) for k in range(9)]
+_C = [(-1) ** k / math.factorial(2 * k) for k in range(10)]
+S1, S2, S3, S4, S5, S6, S7, S8 = _S[1:]
+C1, C2, C3, C4, C5, C6, C7, C8, C9 = _C[1:]
+
+
+@njit(inline="always", **_OPTS)
+def atan2(y, x):
+    """``atan2(y, x)`` for finite or NaN ``x, y`` (not inf), within 2 ulp of libm, branch-free.
+
+    ``t = min/max`` of ``|x|, |y|`` is reduced around the nearest ``j/8`` with
+    ``atan(t) = atan(j/8) + atan(u)``, ``u = (t - j/8) / (1 + t j/8)``, ``|u| <= 1/16``, and
+    ``atan(u)`` is its Taylor series to ``u^13``; then the octant is restored. Signed zeros
+    behave as in C (``atan2(0, -0) = pi``).
+    """
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    big = ay if swap else ax
+    small = ax if swap else ay
+    t = small / big
+    bad = not (t == t)  # 0/0 or NaN input
+    t = 0.0 if bad else t
+    j = int(t * 8.0 + 0.5)
+    tj = j * 0.125
+    u = (small - tj * big) / (big + tj * small)
+    u = 0.0 if bad else u
+    u2 = u * u
+    s = _A13
+    s = s * u2 + _A11
+    s = s * u2 + _A9
+    s = s * u2 + _A7
+    s = s * u2 + _A5
+    s = s * u2 + _A3
+    r = _ATAN_TABLE[j] + (u + u * (u2 * s))
+    r = (HALF_PI - r) if swap else r
+    neg_x = x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0)
+    r = (PI - r) if neg_x else r
+    neg_y = y < 0.0 or (y == 0.0 and math.copysign(1.0, y) < 0.0)
+    r = -r if neg_y else r
+    return math.nan if (x != x or y != y) else r
+
+
+@njit(inline="always", **_OPTS)
+def sincos(x):
+    """``(sin x, cos x)`` for ``|x| <= 2**19`` (Cody-Waite reduction by pi/2, Taylor series on
+    ``|r| <= pi/4``), within 2 ulp of libm, branch-free. Larger ``|x|`` gives garbage: callers
+    check :data:`SINCOS_LIMIT` and use libm there."""
+    k = math.floor(x * TWO_OVER_PI + 0.5)
+    r = ((x - k * PIO2_1) - k * PIO2_2) - k * PIO2_3
+    r2 = r * r
+    s = S8
+    s = s * r2 + S7
+    s = s * r2 + S6
+    s = s * r2 + S5
+    s = s * r2 + S4
+    s = s * r2 + S3
+    s = s * r2 + S2
+    s = s * r2 + S1
+    sr = r + r * (r2 * s)
+    c = C9
+    c = c * r2 + C8
+    c = c * r2 + C7
+    c = c * r2 + C6
+    c = c * r2 + C5
+    c = c * r2 + C4
+    c = c * r2 + C3
+    c = c * r2 + C2
+    c = c * r2 + C1
+    cr = 1.0 + r2 * c
+    q = int(k) & 3
+    sn = cr if (q & 1) else sr
+    cs = sr if (q & 1) else cr
+    sn = -sn if (q & 2) else sn
+    cs = -cs if ((q + 1) & 2) else cs
+    return sn, cs
+
+
+# ---------------------------------------------------------------------------- per-point kernels
+@njit(inline="always", **_OPTS)
+def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
+    """One chain of the inverse: (theta commanded, theta2, theta3, reason code).
+
+    Same formulas, in the same order, as :func:`deltacomp.kinematics.solve_inverse`, except that
+    ``acos``, the wrap to (-pi, pi] and ``sin``/``cos`` of the arm angle are replaced by their
+    algebraic equivalents (``cos(phi +- psi)`` from ``cos phi = k0 / rr``, ``cos psi = q``).
+    """
+    tx = x * ca - z * sa
+    ty = y + D
+    tz = x * sa + z * ca
+    k0 = tx + kr
+    s3 = -tz / c
+    kk = k0 * k0
+    tt = ty * ty
+    rr = math.sqrt(kk + tt)
+    E = 0.5 * (((kk + aa) + tt) - (cc - tz * tz))
+    q = E / (a * rr)
+    th3 = atan2(s3, math.sqrt((1.0 - s3) * (1.0 + s3)))
+    cphi = k0 / rr
+    sphi = ty / rr
+    sp = sign * math.sqrt((1.0 - q) * (1.0 + q))
+    C = cphi * q + sphi * sp
+    S = cphi * sp - sphi * q
+    th1 = atan2(S, C)
+    th2 = atan2(-ty - a * S, k0 - a * C)
+    code = 0
+    code = 2 if not (q <= 1.0) else code
+    code = 3 if q < -1.0 else code
+    code = 3 if rr == 0.0 else code
+    code = 1 if not (abs(s3) <= 1.0) else code
+    ok = code == 0
+    nan = math.nan
+    return (th1 - dth) if ok else nan, th2 if ok else nan, th3 if ok else nan, code
+
+
+@njit(inline="always", **_OPTS)
+def _inv_chain_q(x, y, z, Q, qo, sign):
+    return _inv_chain(x, y, z, Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 4], Q[qo + 5],
+                      Q[qo + 6], Q[qo + 7], Q[qo + 8], sign)
+
+
+@njit(inline="always", **_OPTS)
+def _elbow(th, ca, sa, kr, a, D, libm):
+    """Sphere centre S of one chain at actual arm angle ``th`` (see ``elbow_centres``)."""
+    if libm:
+        st = math.sin(th)
+        ct = math.cos(th)
+    else:
+        st, ct = sincos(th)
+    xl = a * ct - kr
+    return xl * ca, -a * st - D, -xl * sa
+
+
+@njit(inline="always", **_OPTS)
+def _fwd_point(t1, t2, t3,
+               ca1, sa1, kr1, a1, d1, D1, c1s,
+               ca2, sa2, kr2, a2, d2, D2, c2s,
+               ca3, sa3, kr3, a3, d3, D3, c3s, libm):
+    """Forward kinematics of one pose: (x, y, z, reason code); the formulas and their order are
+    those of :func:`deltacomp.kinematics.solve_forward`."""
+    s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
+    s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
+    s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
+    e2x = s2x - s1x
+    e2y = s2y - s1y
+    e2z = s2z - s1z
+    e3x = s3x - s1x
+    e3y = s3y - s1y
+    e3z = s3z - s1z
+    g22 = e2x * e2x + e2y * e2y + e2z * e2z
+    g33 = e3x * e3x + e3y * e3y + e3z * e3z
+    g23 = e2x * e3x + e2y * e3y + e2z * e3z
+    b2 = 0.5 * ((g22 + c1s) - c2s)
+    b3 = 0.5 * ((g33 + c1s) - c3s)
+    nx = e2y * e3z - e2z * e3y
+    ny = e2z * e3x - e2x * e3z
+    nz = e2x * e3y - e2y * e3x
+    det = nx * nx + ny * ny + nz * nz
+    u = (g33 * b2 - g23 * b3) / det
+    v = (g22 * b3 - g23 * b2) / det
+    hx = u * e2x + v * e3x
+    hy = u * e2y + v * e3y
+    hz = u * e2z + v * e3z
+    rem = c1s - (hx * hx + hy * hy + hz * hz)
+    s = math.sqrt((rem if rem > 0.0 else 0.0) / det)
+    s = -math.copysign(s, ny)
+    code = 0
+    code = 1 if (rem < -1e-12 * c1s or not (abs(rem) < math.inf)) else code
+    code = 2 if not (det > 1e-18 * (g22 * g33 + 1e-300)) else code
+    ok = code == 0
+    nan = math.nan
+    px = (s1x + hx) + s * nx
+    py = (s1y + hy) + s * ny
+    pz = (s1z + hz) + s * nz
+    return px if ok else nan, py if ok else nan, pz if ok else nan, code
+
+
+@njit(inline="always", **_OPTS)
+def _fwd_point_q(t1, t2, t3, Q, qo, libm):
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    return _fwd_point(t1, t2, t3,
+                      Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5], Q[qo + 6], Q[qo + 8],
+                      Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5], Q[o2 + 6], Q[o2 + 8],
+                      Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5], Q[o3 + 6], Q[o3 + 8],
+                      libm)
+
+
+# ---------------------------------------------------------------------------- block processors
+# Each block copies its records into structure-of-arrays scratch rows (contiguous, so that LLVM
+# vectorises the arithmetic), computes, and scatters the results into the outputs.
+@njit(inline="always", **_OPTS)
+def _block_range(blk, nb, B):
+    ia = blk // nb
+    b0 = (blk - ia * nb) * BLOCK
+    return ia, b0, min(b0 + BLOCK, B) - b0
+
+
+@njit(inline="always", **_OPTS)
+def _gather3(V, vo, vB, m, buf, row):
+    for i in range(m):
+        o = vo + i * vB
+        buf[row, i] = V[o]
+        buf[row + 1, i] = V[o + 1]
+        buf[row + 2, i] = V[o + 2]
+
+
+@njit(inline="always", **_OPTS)
+def _gather_params(Q, qo, qB, m, buf, row):
+    for i in range(m):
+        o = qo + i * qB
+        for j in range(3 * NPAR):
+            buf[row + j, i] = Q[o + j]
+
+
+@njit(**_OPTS)
+def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
+    ia, b0, m = _block_range(blk, nb, B)
+    buf = np.empty((6 + 3 * NPAR, BLOCK))
+    code = np.empty(BLOCK, dtype=np.int8)
+    _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
+    X = buf[0]
+    Y = buf[1]
+    Z = buf[2]
+    O1 = buf[3]
+    O2 = buf[4]
+    O3 = buf[5]
+    qo = ia * qA + b0 * qB
+    if qB != 0:
+        _gather_params(Q, qo, qB, m, buf, 6)
+    o0 = ia * B + b0
+    for i in range(m):
+        reach[o0 + i] = True
+    for k in range(3):
+        if qB == 0:
+            ko = qo + k * NPAR
+            ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
+            dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
+            for i in range(m):
+                O1[i], O2[i], O3[i], code[i] = _inv_chain(
+                    X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc, sign)
+        else:
+            r = 6 + k * NPAR
+            for i in range(m):
+                O1[i], O2[i], O3[i], code[i] = _inv_chain(
+                    X[i], Y[i], Z[i], buf[r, i], buf[r + 1, i], buf[r + 2, i], buf[r + 3, i],
+                    buf[r + 4, i], buf[r + 5, i], buf[r + 6, i], buf[r + 7, i], buf[r + 8, i],
+                    sign)
+        for i in range(m):
+            o = 3 * (o0 + i) + k
+            th1[o] = O1[i]
+            th2[o] = O2[i]
+            th3[o] = O3[i]
+            reason[o] = code[i]
+            if code[i] != 0:
+                reach[o0 + i] = False
+
+
+@njit(**_OPTS)
+def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+    ia, b0, m = _block_range(blk, nb, B)
+    buf = np.empty((6 + 3 * NPAR, BLOCK))
+    code = np.empty(BLOCK, dtype=np.int8)
+    to = ia * tA + b0 * tB
+    _gather3(T, to, tB, m, buf, 0)
+    T1 = buf[0]
+    T2 = buf[1]
+    T3 = buf[2]
+    O1 = buf[3]
+    O2 = buf[4]
+    O3 = buf[5]
+    qo = ia * qA + b0 * qB
+    if qB == 0:
+        o2 = qo + NPAR
+        o3 = qo + 2 * NPAR
+        ca1, sa1, kr1, a1, d1, D1, c1s = (Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5],
+                                          Q[qo + 6], Q[qo + 8])
+        ca2, sa2, kr2, a2, d2, D2, c2s = (Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5],
+                                          Q[o2 + 6], Q[o2 + 8])
+        ca3, sa3, kr3, a3, d3, D3, c3s = (Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5],
+                                          Q[o3 + 6], Q[o3 + 8])
+        for i in range(m):
+            O1[i], O2[i], O3[i], code[i] = _fwd_point(
+                T1[i], T2[i], T3[i],
+                ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
+                ca3, sa3, kr3, a3, d3, D3, c3s, False)
+    else:
+        _gather_params(Q, qo, qB, m, buf, 6)
+        r1 = 6
+        r2 = 6 + NPAR
+        r3 = 6 + 2 * NPAR
+        for i in range(m):
+            O1[i], O2[i], O3[i], code[i] = _fwd_point(
+                T1[i], T2[i], T3[i],
+                buf[r1, i], buf[r1 + 1, i], buf[r1 + 2, i], buf[r1 + 3, i], buf[r1 + 5, i],
+                buf[r1 + 6, i], buf[r1 + 8, i],
+                buf[r2, i], buf[r2 + 1, i], buf[r2 + 2, i], buf[r2 + 3, i], buf[r2 + 5, i],
+                buf[r2 + 6, i], buf[r2 + 8, i],
+                buf[r3, i], buf[r3 + 1, i], buf[r3 + 2, i], buf[r3 + 3, i], buf[r3 + 5, i],
+                buf[r3 + 6, i], buf[r3 + 8, i], False)
+    o0 = ia * B + b0
+    big = False
+    for i in range(m):
+        o = o0 + i
+        out[3 * o] = O1[i]
+        out[3 * o + 1] = O2[i]
+        out[3 * o + 2] = O3[i]
+        reason[o] = code[i]
+        reach[o] = code[i] == 0
+        big = big or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
+    if big:  # rare: huge angles need libm's exact argument reduction
+        for i in range(m):
+            if max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
+                continue
+            o = o0 + i
+            px, py, pz, c = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo + i * qB, True)
+            out[3 * o] = px
+            out[3 * o + 1] = py
+            out[3 * o + 2] = pz
+            reason[o] = c
+            reach[o] = c == 0
+
+
+@njit(parallel=True, **_OPTS)
+def _inv_par(nblk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
+    for blk in prange(nblk):
+        _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach)
+
+
+@njit(**_OPTS)
+def _inv_ser(nblk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
+    for blk in range(nblk):
+        _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach)
+
+
+@njit(parallel=True, **_OPTS)
+def _fwd_par(nblk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+    for blk in prange(nblk):
+        _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach)
+
+
+@njit(**_OPTS)
+def _fwd_ser(nblk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+    for blk in range(nblk):
+        _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach)
+
+
+# ---------------------------------------------------------------------------- layout helpers
+def layout(batch_shapes, record_sizes):
+    """Broadcast the batch shapes of C-contiguous operands and coalesce them to ``(A, B)``.
+
+    Parameters
+    ----------
+    batch_shapes : list of tuple
+        Batch shape of each operand (its shape without the trailing record dims).
+    record_sizes : list of int
+        Number of float64 elements per record of each operand.
+
+    Returns
+    -------
+    out_shape : tuple
+        The broadcast batch shape.
+    A, B : int
+    strides : list of (int, int) or None
+        Element strides of each operand along A and B; None if the broadcast does not coalesce
+        into two dimensions (the caller then materialises the operands).
+    """
+    out = np.broadcast_shapes(*batch_shapes)
+    nd = len(out)
+    per_op = []
+    for bs, rec in zip(batch_shapes, record_sizes):
+        bs = (1,) * (nd - len(bs)) + tuple(bs)
+        st, acc = [0] * nd, rec
+        for i in range(nd - 1, -1, -1):
+            st[i] = acc if bs[i] != 1 else 0
+            acc *= bs[i]
+        per_op.append(st)
+    groups: list[list] = []  # innermost first: [size, [strides...]]
+    for i in range(nd - 1, -1, -1):
+        n = out[i]
+        if n == 1:
+            continue
+        s = [st[i] for st in per_op]
+        if groups:
+            size, gs = groups[-1]
+            if all(s[k] == gs[k] * size for k in range(len(s))):
+                groups[-1][0] = size * n
+                continue
+        groups.append([n, s])
+    if len(groups) > 2:
+        return out, 0, 0, None
+    while len(groups) < 2:
+        groups.append([1, [0] * len(per_op)])
+    (B, sb), (A, sa) = groups
+    return out, A, B, [(sa[k], sb[k]) for k in range(len(per_op))]
+
+
+def _prepare(arrays_records):
+    """Contiguous float64 operands, their layout, and flat views. ``arrays_records`` is a list of
+    (array, number of trailing record dims)."""
+    arrs = [np.ascontiguousarray(a, dtype=np.float64) for a, _ in arrays_records]
+    nrec = [r for _, r in arrays_records]
+    bshapes = [a.shape[: a.ndim - r] for a, r in zip(arrs, nrec)]
+    recs = [int(np.prod(a.shape[a.ndim - r:], dtype=np.int64)) for a, r in zip(arrs, nrec)]
+    out, A, B, strides = layout(bshapes, recs)
+    if strides is None:  # more than two dims after coalescing: materialise
+        arrs = [np.ascontiguousarray(np.broadcast_to(a, out + a.shape[a.ndim - r:]))
+                for a, r in zip(arrs, nrec)]
+        out, A, B, strides = layout([out] * len(arrs), recs)
+    return out, A, B, strides, [a.reshape(-1) for a in arrs]
+
+
+def _blocks(A, B):
+    nb = (B + BLOCK - 1) // BLOCK
+    return A * nb, nb
+
+
+# ---------------------------------------------------------------------------- batched entry points
+def solve_inverse(points, table, sign):
+    """Batched inverse. ``points (..., 3)`` and ``table (..., 3, NPAR)`` broadcast.
+
+    Returns theta, theta2, theta3 (out + (3,)), reason int8 (out + (3,)), reachable (out)."""
+    out, A, B, st, (P, Q) = _prepare([(points, 1), (table, 2)])
+    n = A * B
+    th1 = np.empty(n * 3)
+    th2 = np.empty(n * 3)
+    th3 = np.empty(n * 3)
+    reason = np.empty(n * 3, dtype=np.int8)
+    reach = np.empty(n, dtype=np.bool_)
+    if n:
+        nblk, nb = _blocks(A, B)
+        f = _inv_par if n >= PARALLEL_MIN else _inv_ser
+        f(nblk, nb, P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, float(sign),
+          th1, th2, th3, reason, reach)
+    s3 = out + (3,)
+    return th1.reshape(s3), th2.reshape(s3), th3.reshape(s3), reason.reshape(s3), reach.reshape(out)
+
+
+def solve_forward(theta, table):
+    """Batched forward. Returns points (out + (3,)), reason int8 (out), reachable (out)."""
+    out, A, B, st, (T, Q) = _prepare([(theta, 1), (table, 2)])
+    n = A * B
+    pts = np.empty(n * 3)
+    reason = np.empty(n, dtype=np.int8)
+    reach = np.empty(n, dtype=np.bool_)
+    if n:
+        nblk, nb = _blocks(A, B)
+        f = _fwd_par if n >= PARALLEL_MIN else _fwd_ser
+        f(nblk, nb, T, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, pts, reason, reach)
+    return pts.reshape(out + (3,)), reason.reshape(out), reach.reshape(out)
+
+
+# ---------------------------------------------------------------------------- single points
+@njit(**_OPTS)
+def inverse_point(x, y, z, Q, sign, out):
+    """Inverse of one point on the robot of the flat table ``Q (3 * NPAR,)``: writes the three
+    commanded angles into ``out (3,)`` (NaN where unreachable) and returns the three reason codes
+    packed as ``c1 + 4 c2 + 16 c3`` (0: reachable)."""
+    packed = 0
+    for k in range(3):
+        t, _, _, code = _inv_chain_q(x, y, z, Q, k * NPAR, sign)
+        out[k] = t
+        packed += code << (2 * k)
+    return packed
+
+
+@njit(**_OPTS)
+def forward_point(t1, t2, t3, Q, out):
+    """Forward kinematics of one pose; writes ``out (3,)`` and returns the reason code."""
+    libm = not (max(abs(t1), abs(t2), abs(t3)) < SINCOS_LIMIT)
+    px, py, pz, code = _fwd_point_q(t1, t2, t3, Q, 0, libm)
+    out[0] = px
+    out[1] = py
+    out[2] = pz
+    return code
