@@ -555,3 +555,365 @@ def forward_point(t1, t2, t3, Q, out):
     out[1] = py
     out[2] = pz
     return code
+
+
+# ---------------------------------------------------------------------------- error models
+@njit(inline="always", **_OPTS)
+def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
+    """Closed-loop ``dT/de`` at the pose (T, theta) into ``K[ko : ko + 75]`` (row-major 3 x 25,
+    columns as ``parameter_names()``); returns the singularity flag of ``_check_singular``.
+    Formulas of :func:`deltacomp.error_models.constraint_partials`."""
+    # rows of J_P = 2 u_i (m) and the per-chain partials g_s,i (g); scratch m, inv (3, 3), g (9, 3)
+    scale = 8.0
+    for i in range(3):
+        o = qo + i * NPAR
+        ca = Q[o]
+        sa = Q[o + 1]
+        kr = Q[o + 2]
+        a = Q[o + 3]
+        c = Q[o + 4]
+        D = Q[o + 6]
+        th = (t1 if i == 0 else (t2 if i == 1 else t3)) + Q[o + 5]
+        if abs(th) < SINCOS_LIMIT:
+            st, ct = sincos(th)
+        else:
+            st = math.sin(th)
+            ct = math.cos(th)
+        xl = a * ct - kr
+        ux = tx_ - xl * ca
+        uy = ty_ - (-a * st - D)
+        uz = tz_ - (-xl * sa)
+        m[i, 0] = 2.0 * ux
+        m[i, 1] = 2.0 * uy
+        m[i, 2] = 2.0 * uz
+        scale *= math.sqrt(ux * ux + uy * uy + uz * uz)
+        radial = ux * ca - uz * sa
+        dxl = -a * st
+        g_arm = -2.0 * (radial * ct - uy * st)
+        g_c = -2.0 * c
+        g[0, i] = -2.0 * radial
+        g[1, i] = 2.0 * radial
+        g[2, i] = g_arm
+        g[3, i] = g_c
+        g[4, i] = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
+        g[5, i] = -2.0 * ((ux * (dxl * ca) + uy * (-a * ct)) + uz * (-dxl * sa))
+        g[6, i] = g_arm
+        g[7, i] = g_c
+        g[8, i] = 2.0 * uy
+    a_, b_, c_ = m[0, 0], m[0, 1], m[0, 2]
+    d_, e_, f_ = m[1, 0], m[1, 1], m[1, 2]
+    g_, h_, i_ = m[2, 0], m[2, 1], m[2, 2]
+    A = e_ * i_ - f_ * h_
+    Bc = f_ * g_ - d_ * i_
+    C = d_ * h_ - e_ * g_
+    det = a_ * A + b_ * Bc + c_ * C
+    # inverse = adj / det, adj rows as in error_models.inv3
+    inv[0, 0] = A / det
+    inv[0, 1] = (c_ * h_ - b_ * i_) / det
+    inv[0, 2] = (b_ * f_ - c_ * e_) / det
+    inv[1, 0] = Bc / det
+    inv[1, 1] = (a_ * i_ - c_ * g_) / det
+    inv[1, 2] = (c_ * d_ - a_ * f_) / det
+    inv[2, 0] = C / det
+    inv[2, 1] = (b_ * g_ - a_ * h_) / det
+    inv[2, 2] = (a_ * e_ - b_ * d_) / det
+    for q in range(3):
+        row = ko + 25 * q
+        for s in range(8):
+            for i in range(3):
+                K[row + 3 * s + i] = -(inv[q, i] * g[s, i])
+        K[row + 24] = -((inv[q, 0] * g[8, 0] + inv[q, 1] * g[8, 1]) + inv[q, 2] * g[8, 2])
+    return not (abs(det) > 1e-10 * scale)
+
+
+@njit(**_OPTS)
+def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+    ia, b0, nrec = _block_range(blk, nb, B)
+    m = np.empty((3, 3))
+    inv = np.empty((3, 3))
+    g = np.empty((9, 3))
+    for ib in range(b0, b0 + nrec):
+        to = ia * tA + ib * tB
+        ho = ia * hA + ib * hB
+        o = ia * B + ib
+        bad[o] = _jac_point(T[to], T[to + 1], T[to + 2], H[ho], H[ho + 1], H[ho + 2],
+                            Q, ia * qA + ib * qB, K, 75 * o, m, g, inv)
+
+
+@njit(parallel=True, **_OPTS)
+def _jac_par(nblk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+    for blk in prange(nblk):
+        _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad)
+
+
+@njit(**_OPTS)
+def _jac_ser(nblk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+    for blk in range(nblk):
+        _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad)
+
+
+def parameter_jacobian(points, theta, table):
+    """Batched closed-loop ``dT/de``: returns K (out + (3, 25)) and the singular mask (out)."""
+    out, A, B, st, (T, H, Q) = _prepare([(points, 1), (theta, 1), (table, 2)])
+    n = A * B
+    K = np.empty(n * 75)
+    bad = np.empty(n, dtype=np.bool_)
+    if n:
+        nblk, nb = _blocks(A, B)
+        f = _jac_par if n >= PARALLEL_MIN else _jac_ser
+        f(nblk, nb, T, st[0][0], st[0][1], H, st[1][0], st[1][1], Q, st[2][0], st[2][1], B, K, bad)
+    return K.reshape(out + (3, 25)), bad.reshape(out)
+
+
+@njit(inline="always", **_OPTS)
+def _model_point(x, y, z, Q, qo, e, model):
+    """Position error of one point for the nominal table at ``Q[qo:]`` and the errors
+    ``e (25,)``; ``model`` 0 is ``linear`` (closed loop, ``dT = -J_P^-1 sum_s g_s e_s`` without
+    forming the 75 coefficients), 1 is ``paper`` (eqs. 7-13). Returns (dx, dy, dz, flags):
+    flags are the nominal inverse's packed reason codes, plus 64 if the pose is singular."""
+    packed = 0
+    dx = 0.0
+    dy = 0.0
+    dz = 0.0
+    m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
+    r0 = r1_ = r2_ = 0.0
+    scale = 8.0
+    for i in range(3):
+        o = qo + i * NPAR
+        ca = Q[o]
+        sa = Q[o + 1]
+        kr = Q[o + 2]
+        a = Q[o + 3]
+        c = Q[o + 4]
+        t1, t2, t3, code = _inv_chain_q(x, y, z, Q, o, -1.0)
+        packed += code << (2 * i)
+        e_dr1, e_dr2, e_da, e_dc = e[i], e[3 + i], e[6 + i], e[9 + i]
+        e_dal, e_dth, e_re, e_rho = e[12 + i], e[15 + i], e[18 + i], e[21 + i]
+        s1, c1 = sincos(t1 if code == 0 else 0.0)
+        if model == 1:
+            s2, c2 = sincos(t2 if code == 0 else 0.0)
+            s3, c3 = sincos(t3 if code == 0 else 0.0)
+            lx = c2 * c3 * ca - s3 * sa
+            lz = -(c2 * c3 * sa + s3 * ca)
+            ax_ = kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca
+            az_ = kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa
+            dx += (ca * e_dr1 - ca * e_dr2 + c1 * ca * (e_da + e_re) + lx * (e_dc + e_rho)
+                   + ax_ * e_dal - a * s1 * ca * e_dth)
+            dy += -s1 * (e_da + e_re) - s2 * c3 * (e_dc + e_rho) - a * c1 * e_dth
+            dz += (-sa * e_dr1 + sa * e_dr2 - c1 * sa * (e_da + e_re) + lz * (e_dc + e_rho)
+                   + az_ * e_dal + a * s1 * sa * e_dth)
+        else:
+            D = Q[o + 6]
+            xl = a * c1 - kr
+            ux = x - xl * ca
+            uy = y - (-a * s1 - D)
+            uz = z - (-xl * sa)
+            scale *= math.sqrt(ux * ux + uy * uy + uz * uz)
+            radial = ux * ca - uz * sa
+            dxl = -a * s1
+            g_arm = -2.0 * (radial * c1 - uy * s1)
+            g_c = -2.0 * c
+            g_dal = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
+            g_dth = -2.0 * ((ux * (dxl * ca) + uy * (-a * c1)) + uz * (-dxl * sa))
+            ri = (-2.0 * radial * (e_dr1 - e_dr2) + g_arm * (e_da + e_re) + g_c * (e_dc + e_rho)
+                  + g_dal * e_dal + g_dth * e_dth + 2.0 * uy * e[24])
+            if i == 0:
+                m00, m01, m02, r0 = 2.0 * ux, 2.0 * uy, 2.0 * uz, ri
+            elif i == 1:
+                m10, m11, m12, r1_ = 2.0 * ux, 2.0 * uy, 2.0 * uz, ri
+            else:
+                m20, m21, m22, r2_ = 2.0 * ux, 2.0 * uy, 2.0 * uz, ri
+    if model == 1:
+        return dx, dy - e[24], dz, packed
+    A = m11 * m22 - m12 * m21
+    Bc = m12 * m20 - m10 * m22
+    C = m10 * m21 - m11 * m20
+    det = m00 * A + m01 * Bc + m02 * C
+    # dT = -adj(J_P) r / det
+    dx = -(A * r0 + (m02 * m21 - m01 * m22) * r1_ + (m01 * m12 - m02 * m11) * r2_) / det
+    dy = -(Bc * r0 + (m00 * m22 - m02 * m20) * r1_ + (m02 * m10 - m00 * m12) * r2_) / det
+    dz = -(C * r0 + (m01 * m20 - m00 * m21) * r1_ + (m00 * m11 - m01 * m10) * r2_) / det
+    return dx, dy, dz, packed + (64 if not (abs(det) > 1e-10 * scale) else 0)
+
+
+@njit(**_OPTS)
+def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
+    ia, b0, nrec = _block_range(blk, nb, B)
+    for ib in range(b0, b0 + nrec):
+        po = ia * pA + ib * pB
+        o = ia * B + ib
+        dx, dy, dz, fl = _model_point(P[po], P[po + 1], P[po + 2], Q, ia * qA + ib * qB, e, model)
+        ok = (fl & 63) == 0
+        out[3 * o] = dx if ok else math.nan
+        out[3 * o + 1] = dy if ok else math.nan
+        out[3 * o + 2] = dz if ok else math.nan
+        flags[o] = fl
+
+
+@njit(parallel=True, **_OPTS)
+def _model_par(nblk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
+    for blk in prange(nblk):
+        _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags)
+
+
+@njit(**_OPTS)
+def _model_ser(nblk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
+    for blk in range(nblk):
+        _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags)
+
+
+def model_error(points, table, errors, model):
+    """``dP`` of the ``'linear'`` or ``'paper'`` model at ``points`` for the nominal ``table``
+    and the 25 ``errors``: returns dP (out + (3,)) and flags (out, int: packed nominal-inverse
+    reason codes, +64 if parallel-singular); dP is NaN where the point is unreachable."""
+    out, A, B, st, (P, Q) = _prepare([(points, 1), (table, 2)])
+    n = A * B
+    dP = np.empty(n * 3)
+    flags = np.empty(n, dtype=np.int64)
+    e = np.ascontiguousarray(errors, dtype=np.float64)
+    if n:
+        nblk, nb = _blocks(A, B)
+        f = _model_par if n >= PARALLEL_MIN else _model_ser
+        f(nblk, nb, P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, e,
+          {"linear": 0, "paper": 1}[model], dP, flags)
+    return dP.reshape(out + (3,)), flags.reshape(out)
+
+
+# ---------------------------------------------------------------------------- compensation
+#: Status codes of the compensation kernels.
+COMPENSATION_STATUS = {
+    0: "converged",
+    1: "the (biased) target is unreachable for the nominal inverse",
+    2: "the actual robot cannot assume the commanded pose (no forward solution)",
+    3: "not converged within max_iter iterations",
+}
+
+
+@njit(inline="always", **_OPTS)
+def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
+    """Iterative exact compensation of one point (the paper's scheme, exact predictor).
+
+    Command the nominal inverse of the biased target ``c`` (first ``c = P``), drive the actual
+    robot (exact forward), move ``c`` by minus the residual ``forward - P``; stop when
+    ``|residual| <= tol`` mm. Writes the final commanded angles into ``th (3,)`` and the first
+    (nominal) ones into ``thn (3,)``. Returns (status, iterations, error_before, residual)."""
+    cx = x
+    cy = y
+    cz = z
+    before = math.nan
+    resid = math.nan
+    status = 3
+    it = 0
+    for _ in range(max_iter):
+        it += 1
+        bad = False
+        for k in range(3):
+            t, _t2, _t3, code = _inv_chain_q(cx, cy, cz, Qn, qn + k * NPAR, sign)
+            th[k] = t
+            bad = bad or code != 0
+        if bad:
+            status = 1
+            break
+        libm = not (max(abs(th[0]), abs(th[1]), abs(th[2])) < SINCOS_LIMIT)
+        px, py, pz, code = _fwd_point_q(th[0], th[1], th[2], Qa, qa, libm)
+        if code != 0:
+            status = 2
+            break
+        rx = px - x
+        ry = py - y
+        rz = pz - z
+        resid = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if it == 1:
+            before = resid
+            thn[0] = th[0]
+            thn[1] = th[1]
+            thn[2] = th[2]
+        if resid <= tol:
+            status = 0
+            break
+        cx -= rx
+        cy -= ry
+        cz -= rz
+    if it == 1 and status != 0 and status != 3:
+        thn[0] = math.nan
+        thn[1] = math.nan
+        thn[2] = math.nan
+    if status == 1 or status == 2:
+        th[0] = math.nan
+        th[1] = math.nan
+        th[2] = math.nan
+    return status, it, before, resid
+
+
+@njit(**_OPTS)
+def compensate_point(x, y, z, Qn, Qa, sign, tol, max_iter, out):
+    """One point: writes commanded angles to ``out[0:3]``, nominal ones to ``out[3:6]``; returns
+    (status, iterations, error_before_mm, residual_mm), see :data:`COMPENSATION_STATUS`."""
+    return _compensate(x, y, z, Qn, 0, Qa, 0, sign, tol, max_iter, out[0:3], out[3:6])
+
+
+@njit(**_OPTS)
+def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+                th, thn, before, resid, iters, status):
+    ia, b0, nrec = _block_range(blk, nb, B)
+    for ib in range(b0, b0 + nrec):
+        po = ia * pA + ib * pB
+        o = ia * B + ib
+        st, it, be, re = _compensate(P[po], P[po + 1], P[po + 2], Qn, ia * nA + ib * nB,
+                                     Qa, ia * aA + ib * aB, sign, tol, max_iter,
+                                     th[3 * o: 3 * o + 3], thn[3 * o: 3 * o + 3])
+        status[o] = st
+        iters[o] = it
+        before[o] = be
+        resid[o] = re
+
+
+@njit(parallel=True, **_OPTS)
+def _comp_par(nblk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+              th, thn, before, resid, iters, status):
+    for blk in prange(nblk):
+        _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+                    th, thn, before, resid, iters, status)
+
+
+@njit(**_OPTS)
+def _comp_ser(nblk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+              th, thn, before, resid, iters, status):
+    for blk in range(nblk):
+        _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+                    th, thn, before, resid, iters, status)
+
+
+def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=50, sign=-1.0):
+    """Batched iterative exact compensation (see :func:`_compensate`).
+
+    Parameters
+    ----------
+    points : (..., 3) mm
+    nominal_table, actual_table : (..., 3, NPAR)
+        Parameter tables (:func:`deltacomp.kinematics.param_table`) of the nominal robot (whose
+        inverse is commanded) and of the actual robot (the predictor); all three broadcast.
+    tol : float, mm
+    max_iter : int
+
+    Returns
+    -------
+    dict with theta, theta_nominal (out + (3,), rad), error_before_mm, residual_mm (out),
+    iterations (out, int64), status (out, int8; 0 = converged, see COMPENSATION_STATUS).
+    """
+    out, A, B, st, (P, Qn, Qa) = _prepare([(points, 1), (nominal_table, 2), (actual_table, 2)])
+    n = A * B
+    th = np.empty(n * 3)
+    thn = np.empty(n * 3)
+    before = np.empty(n)
+    resid = np.empty(n)
+    iters = np.empty(n, dtype=np.int64)
+    status = np.empty(n, dtype=np.int8)
+    if n:
+        nblk, nb = _blocks(A, B)
+        f = _comp_par if n >= PARALLEL_MIN else _comp_ser
+        f(nblk, nb, P, st[0][0], st[0][1], Qn, st[1][0], st[1][1], Qa, st[2][0], st[2][1], B,
+          float(sign), float(tol), int(max_iter), th, thn, before, resid, iters, status)
+    return dict(theta=th.reshape(out + (3,)), theta_nominal=thn.reshape(out + (3,)),
+                error_before_mm=before.reshape(out), residual_mm=resid.reshape(out),
+                iterations=iters.reshape(out), status=status.reshape(out))

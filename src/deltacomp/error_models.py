@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 from .exceptions import DeltaCompError, SingularPoseError
 from .geometry import PER_CHAIN_SOURCES, SOURCE_UNITS, ChainArrays, DeltaRobot, ErrorParams
 from .kinematics import as_batch3, elbow_tangents, loop_vectors, solve_forward, solve_inverse
+from .kinematics import _fast as _kernels, param_table
 
 __all__ = [
     "MODELS",
@@ -136,6 +137,12 @@ def parameter_jacobian(
     SingularPoseError
         Where the driven arms are (numerically) coplanar, ``J_P`` is singular.
     """
+    fast = _kernels()
+    if fast is not None:  # compiled kernel; the reference below raises the singular-pose error
+        K, bad = fast.parameter_jacobian(as_batch3(points, "points"), as_batch3(theta, "theta"),
+                                         param_table(chains))
+        if not (check and bad.any()):
+            return K
     u, g = constraint_partials(points, theta, chains)
     Jinv, det = inv3(2.0 * u)
     if check:
@@ -220,6 +227,12 @@ def transfer_coefficients(
         return _paper_coefficients(nominal, res.theta, res.theta2, res.theta3)
     ok = res.reachable
     theta = np.where(ok[..., None], res.theta, 0.0)
+    fast = _kernels()
+    if fast is not None:
+        K, bad = fast.parameter_jacobian(np.where(ok[..., None], p, 0.0), theta,
+                                         param_table(nominal.chains()))
+        if not (bad & ok).any():
+            return np.where(ok[..., None, None], K, np.nan)
     K = parameter_jacobian(np.where(ok[..., None], p, 0.0), theta, nominal.chains(), check=False)
     u = loop_vectors(np.where(ok[..., None], p, 0.0), theta, nominal.chains())
     det = np.linalg.det(2.0 * u)
@@ -244,6 +257,14 @@ def position_error(
         assume) raise :class:`~deltacomp.UnreachableError` or give NaN.
     """
     check_model(model)
+    fast = _kernels()
+    if fast is not None and model in LINEAR_MODELS:  # fused kernel: dP without forming K
+        nominal = robot.nominal()
+        dP, flags = fast.model_error(as_batch3(points, "points"), param_table(nominal.chains()),
+                                     robot.errors.as_vector(), model)
+        singular_reachable = (flags & 64).astype(bool) & ((flags & 63) == 0)
+        if not singular_reachable.any() and (unreachable == "nan" or not flags.any()):
+            return dP
     if model in LINEAR_MODELS:
         K = transfer_coefficients(robot, points, model, unreachable=unreachable)
         return K @ robot.errors.as_vector()

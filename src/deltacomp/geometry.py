@@ -319,6 +319,13 @@ class DeltaRobot:
 
         return param_table(self.chains()).reshape(-1)
 
+    @cached_property
+    def _nominal_kernel_table(self) -> np.ndarray:
+        """The same for the nominal robot (what a compensated command is the inverse of)."""
+        from .kinematics import param_table
+
+        return param_table(self.chains(nominal=True)).reshape(-1)
+
     # ------------------------------------------------------------------ kinematics
     def solve_inverse(self, points: ArrayLike, *, branch: str = "outward"):
         """Full inverse kinematics; see :func:`deltacomp.kinematics.solve_inverse`."""

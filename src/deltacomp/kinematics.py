@@ -574,7 +574,7 @@ def robot_inverse(robot, points: ArrayLike, branch: str, unreachable: str) -> ND
     shape (3,) goes straight to a compiled scalar kernel (about 1 us), anything else to
     :func:`inverse`; both give the same bits."""
     fast = _fast()
-    if fast is not None and branch in _BRANCHES:
+    if fast is not None and branch in _BRANCHES and unreachable in ("raise", "nan"):
         xyz = _as_xyz(points)
         if xyz is not None:
             out = np.empty(3)
@@ -589,7 +589,7 @@ def robot_forward(robot, theta: ArrayLike, unreachable: str) -> NDArray[np.float
     """:meth:`DeltaRobot.forward <deltacomp.geometry.DeltaRobot.forward>`, with the same
     single-point fast path as :func:`robot_inverse`."""
     fast = _fast()
-    if fast is not None:
+    if fast is not None and unreachable in ("raise", "nan"):
         t = _as_xyz(theta)
         if t is not None:
             out = np.empty(3)
