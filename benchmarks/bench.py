@@ -257,18 +257,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.backend:
         kin.set_backend(args.backend)
     if args.threads and kin.backend() == "numba":
-        import numba
+        from deltacomp import _fast
 
-        numba.set_num_threads(args.threads)
+        _fast.set_threads(args.threads)
     sizes = [int(float(s)) for s in args.sizes.split(",") if s]
     if args.big:
         sizes.append(10**7)
     skip = set(filter(None, args.skip.split(",")))
     threads = None
     if kin.backend() == "numba":
-        import numba
+        from deltacomp import _fast
 
-        threads = numba.get_num_threads()
+        threads = _fast.get_threads()
     print(f"deltacomp {dc.__version__}, backend {kin.backend()}, threads {threads}, "
           f"numpy {np.__version__}, python {platform.python_version()}, {os.cpu_count()} cpus")
     print(f"{'case':26s} {'robot':7s} {'n':>10s} {'median ms':>11s} {'Mpts/s':>9s} {'peak MB':>9s}")

@@ -238,17 +238,22 @@ def test_results_do_not_depend_on_threads():
     robot = random_robot(rng)
     pts = mixed_points(rng, 3 * _fast.PARALLEL_MIN)
     outs = []
-    old = numba.get_num_threads()
+    old = _fast.get_threads()
     try:
-        for nt in sorted({1, old}):
-            numba.set_num_threads(nt)
+        for nt in (1, 2, 3):
+            _fast.set_threads(nt)
             res = robot.solve_inverse(pts)
             fw = robot.solve_forward(np.where(np.isnan(res.theta), 0.5, res.theta))
-            outs.append((res.theta, res.reason, fw.points))
+            J = dc.parameter_jacobian(pts[:5000], np.where(np.isnan(res.theta), 0.5, res.theta)[:5000],
+                                      robot.chains(), check=False)
+            outs.append((res.theta, res.reason, fw.points, J))
     finally:
-        numba.set_num_threads(old)
-    for a, b in zip(outs[0], outs[-1]):
-        assert np.array_equal(a, b, equal_nan=True)
+        _fast.set_threads(old)
+    with pytest.raises(ValueError):
+        _fast.set_threads(0)
+    for other in outs[1:]:
+        for a, b in zip(outs[0], other):
+            assert np.array_equal(a, b, equal_nan=True)
     # and the serial driver (small batches) gives the same bits as the parallel one
     small = robot.solve_inverse(pts[:100])
     assert np.array_equal(small.theta, outs[0][0][:100], equal_nan=True)

@@ -20,29 +20,40 @@ c, dtheta, D, a^2, c^2``. The batch dimensions of all operands (points, table, .
 broadcast and coalesced by :func:`layout` into at most two dimensions ``(A, B)``; each operand
 then has element strides ``(sA, sB)`` (0 along a broadcast dimension), and output record
 ``a * B + b`` belongs to batch index ``(a, b)``. Work is split into blocks of ``BLOCK`` records
-along ``B``; the parallel drivers hand whole blocks to threads, so every record is computed by
-the same instructions whatever the number of threads.
+along ``B``; a batch of at least ``PARALLEL_MIN`` records is cut into one contiguous range of
+blocks per thread (:func:`set_threads`, default: all cores), each run by the same compiled
+function with the GIL released. Every record is computed by the same instructions whatever the
+number of threads, so results do not depend on it.
+
+Threads rather than numba's ``parallel=True``: a parallel-loop driver compiles the whole block
+function a second time (measured: 11-14 s more per kernel on first use), for the same speed.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from fractions import Fraction
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 __all__ = [
     "NPAR",
     "BLOCK",
     "PARALLEL_MIN",
+    "COMPENSATION_STATUS",
+    "set_threads",
+    "get_threads",
     "layout",
     "atan2",
     "sincos",
     "solve_inverse",
     "solve_forward",
-    "exact_error",
     "parameter_jacobian",
+    "model_error",
     "compensate_exact",
     "inverse_point",
     "forward_point",
@@ -54,7 +65,7 @@ from .kinematics import NPAR  # cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, 
 BLOCK = 1024  # records per work unit of the drivers
 PARALLEL_MIN = 4096  # smaller batches run on one thread (thread start-up costs ~10 us)
 
-_OPTS = dict(cache=True, error_model="numpy", boundscheck=False)
+_OPTS = dict(cache=True, error_model="numpy", boundscheck=False, nogil=True)
 
 # ---------------------------------------------------------------------------- elementary functions
 # pi/2 split into three doubles (Cody-Waite): P1 and P2 have 33 significant bits, so k * P1 and
@@ -195,7 +206,7 @@ def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
     return (th1 - dth) if ok else nan, th2 if ok else nan, th3 if ok else nan, code
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _inv_chain_q(x, y, z, Q, qo, sign):
     return _inv_chain(x, y, z, Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 4], Q[qo + 5],
                       Q[qo + 6], Q[qo + 7], Q[qo + 8], sign)
@@ -257,7 +268,7 @@ def _fwd_point(t1, t2, t3,
     return px if ok else nan, py if ok else nan, pz if ok else nan, code
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _fwd_point_q(t1, t2, t3, Q, qo, libm):
     o2 = qo + NPAR
     o3 = qo + 2 * NPAR
@@ -287,18 +298,27 @@ def _gather3(V, vo, vB, m, buf, row):
         buf[row + 2, i] = V[o + 2]
 
 
-@njit(inline="always", **_OPTS)
-def _gather_params(Q, qo, qB, m, buf, row):
-    for i in range(m):
-        o = qo + i * qB
-        for j in range(3 * NPAR):
-            buf[row + j, i] = Q[o + j]
-
-
 @njit(**_OPTS)
 def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
     ia, b0, m = _block_range(blk, nb, B)
-    buf = np.empty((6 + 3 * NPAR, BLOCK))
+    o0 = ia * B + b0
+    qo = ia * qA + b0 * qB
+    if qB != 0:  # parameters change along the block (one robot per point): scalar path
+        for i in range(m):
+            po = ia * pA + (b0 + i) * pB
+            allok = True
+            for k in range(3):
+                t, t2, t3, code = _inv_chain_q(P[po], P[po + 1], P[po + 2], Q,
+                                               qo + i * qB + k * NPAR, sign)
+                o = 3 * (o0 + i) + k
+                th1[o] = t
+                th2[o] = t2
+                th3[o] = t3
+                reason[o] = code
+                allok = allok and code == 0
+            reach[o0 + i] = allok
+        return
+    buf = np.empty((6, BLOCK))
     code = np.empty(BLOCK, dtype=np.int8)
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
     X = buf[0]
@@ -307,27 +327,15 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
     O1 = buf[3]
     O2 = buf[4]
     O3 = buf[5]
-    qo = ia * qA + b0 * qB
-    if qB != 0:
-        _gather_params(Q, qo, qB, m, buf, 6)
-    o0 = ia * B + b0
     for i in range(m):
         reach[o0 + i] = True
     for k in range(3):
-        if qB == 0:
-            ko = qo + k * NPAR
-            ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
-            dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
-            for i in range(m):
-                O1[i], O2[i], O3[i], code[i] = _inv_chain(
-                    X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc, sign)
-        else:
-            r = 6 + k * NPAR
-            for i in range(m):
-                O1[i], O2[i], O3[i], code[i] = _inv_chain(
-                    X[i], Y[i], Z[i], buf[r, i], buf[r + 1, i], buf[r + 2, i], buf[r + 3, i],
-                    buf[r + 4, i], buf[r + 5, i], buf[r + 6, i], buf[r + 7, i], buf[r + 8, i],
-                    sign)
+        ko = qo + k * NPAR
+        ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
+        dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
+        for i in range(m):  # vectorised
+            O1[i], O2[i], O3[i], code[i] = _inv_chain(
+                X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc, sign)
         for i in range(m):
             o = 3 * (o0 + i) + k
             th1[o] = O1[i]
@@ -341,46 +349,45 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
 @njit(**_OPTS)
 def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
     ia, b0, m = _block_range(blk, nb, B)
-    buf = np.empty((6 + 3 * NPAR, BLOCK))
+    o0 = ia * B + b0
+    qo = ia * qA + b0 * qB
+    if qB != 0:  # one robot per pose: scalar path
+        for i in range(m):
+            to = ia * tA + (b0 + i) * tB
+            t1 = T[to]
+            t2 = T[to + 1]
+            t3 = T[to + 2]
+            libm = not (max(abs(t1), abs(t2), abs(t3)) < SINCOS_LIMIT)
+            px, py, pz, c = _fwd_point_q(t1, t2, t3, Q, qo + i * qB, libm)
+            o = o0 + i
+            out[3 * o] = px
+            out[3 * o + 1] = py
+            out[3 * o + 2] = pz
+            reason[o] = c
+            reach[o] = c == 0
+        return
+    buf = np.empty((6, BLOCK))
     code = np.empty(BLOCK, dtype=np.int8)
-    to = ia * tA + b0 * tB
-    _gather3(T, to, tB, m, buf, 0)
+    _gather3(T, ia * tA + b0 * tB, tB, m, buf, 0)
     T1 = buf[0]
     T2 = buf[1]
     T3 = buf[2]
     O1 = buf[3]
     O2 = buf[4]
     O3 = buf[5]
-    qo = ia * qA + b0 * qB
-    if qB == 0:
-        o2 = qo + NPAR
-        o3 = qo + 2 * NPAR
-        ca1, sa1, kr1, a1, d1, D1, c1s = (Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5],
-                                          Q[qo + 6], Q[qo + 8])
-        ca2, sa2, kr2, a2, d2, D2, c2s = (Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5],
-                                          Q[o2 + 6], Q[o2 + 8])
-        ca3, sa3, kr3, a3, d3, D3, c3s = (Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5],
-                                          Q[o3 + 6], Q[o3 + 8])
-        for i in range(m):
-            O1[i], O2[i], O3[i], code[i] = _fwd_point(
-                T1[i], T2[i], T3[i],
-                ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
-                ca3, sa3, kr3, a3, d3, D3, c3s, False)
-    else:
-        _gather_params(Q, qo, qB, m, buf, 6)
-        r1 = 6
-        r2 = 6 + NPAR
-        r3 = 6 + 2 * NPAR
-        for i in range(m):
-            O1[i], O2[i], O3[i], code[i] = _fwd_point(
-                T1[i], T2[i], T3[i],
-                buf[r1, i], buf[r1 + 1, i], buf[r1 + 2, i], buf[r1 + 3, i], buf[r1 + 5, i],
-                buf[r1 + 6, i], buf[r1 + 8, i],
-                buf[r2, i], buf[r2 + 1, i], buf[r2 + 2, i], buf[r2 + 3, i], buf[r2 + 5, i],
-                buf[r2 + 6, i], buf[r2 + 8, i],
-                buf[r3, i], buf[r3 + 1, i], buf[r3 + 2, i], buf[r3 + 3, i], buf[r3 + 5, i],
-                buf[r3 + 6, i], buf[r3 + 8, i], False)
-    o0 = ia * B + b0
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    ca1, sa1, kr1, a1, d1, D1, c1s = (Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5],
+                                      Q[qo + 6], Q[qo + 8])
+    ca2, sa2, kr2, a2, d2, D2, c2s = (Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5],
+                                      Q[o2 + 6], Q[o2 + 8])
+    ca3, sa3, kr3, a3, d3, D3, c3s = (Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5],
+                                      Q[o3 + 6], Q[o3 + 8])
+    for i in range(m):  # vectorised
+        O1[i], O2[i], O3[i], code[i] = _fwd_point(
+            T1[i], T2[i], T3[i],
+            ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
+            ca3, sa3, kr3, a3, d3, D3, c3s, False)
     big = False
     for i in range(m):
         o = o0 + i
@@ -395,7 +402,7 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
             if max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
                 continue
             o = o0 + i
-            px, py, pz, c = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo + i * qB, True)
+            px, py, pz, c = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo, True)
             out[3 * o] = px
             out[3 * o + 1] = py
             out[3 * o + 2] = pz
@@ -403,28 +410,61 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
             reach[o] = c == 0
 
 
-@njit(parallel=True, **_OPTS)
-def _inv_par(nblk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
-    for blk in prange(nblk):
+@njit(**_OPTS)
+def _inv_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
+    for blk in range(blk0, blk1):
         _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach)
 
 
 @njit(**_OPTS)
-def _inv_ser(nblk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
-    for blk in range(nblk):
-        _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach)
-
-
-@njit(parallel=True, **_OPTS)
-def _fwd_par(nblk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
-    for blk in prange(nblk):
+def _fwd_run(blk0, blk1, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+    for blk in range(blk0, blk1):
         _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach)
 
 
-@njit(**_OPTS)
-def _fwd_ser(nblk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
-    for blk in range(nblk):
-        _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach)
+# ---------------------------------------------------------------------------- threads
+_threads = max(1, int(os.environ.get("NUMBA_NUM_THREADS", 0) or os.cpu_count() or 1))
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def set_threads(n: int) -> None:
+    """Number of threads of the batched kernels (default: ``NUMBA_NUM_THREADS`` or all cores).
+    Results do not depend on it."""
+    global _threads, _pool
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"threads: expected a positive number, got {n}")
+    with _pool_lock:
+        if _pool is not None and n != _threads:
+            _pool.shutdown(wait=True)
+            _pool = None
+        _threads = n
+
+
+def get_threads() -> int:
+    """Number of threads of the batched kernels."""
+    return _threads
+
+
+def _run(kernel, n, A, B, args):
+    """Run ``kernel(blk0, blk1, nb, *args)`` over all blocks, on several threads if large."""
+    global _pool
+    nb = (B + BLOCK - 1) // BLOCK
+    nblk = A * nb
+    nt = min(_threads, nblk) if n >= PARALLEL_MIN else 1
+    if nt <= 1:
+        kernel(0, nblk, nb, *args)
+        return
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=_threads, thread_name_prefix="deltacomp")
+        pool = _pool
+    cuts = [nblk * k // nt for k in range(nt + 1)]
+    futures = [pool.submit(kernel, cuts[k], cuts[k + 1], nb, *args) for k in range(1, nt)]
+    kernel(cuts[0], cuts[1], nb, *args)  # the calling thread does the first range
+    for f in futures:
+        f.result()
 
 
 # ---------------------------------------------------------------------------- layout helpers
@@ -492,11 +532,6 @@ def _prepare(arrays_records):
     return out, A, B, strides, [a.reshape(-1) for a in arrs]
 
 
-def _blocks(A, B):
-    nb = (B + BLOCK - 1) // BLOCK
-    return A * nb, nb
-
-
 # ---------------------------------------------------------------------------- batched entry points
 def solve_inverse(points, table, sign):
     """Batched inverse. ``points (..., 3)`` and ``table (..., 3, NPAR)`` broadcast.
@@ -510,10 +545,8 @@ def solve_inverse(points, table, sign):
     reason = np.empty(n * 3, dtype=np.int8)
     reach = np.empty(n, dtype=np.bool_)
     if n:
-        nblk, nb = _blocks(A, B)
-        f = _inv_par if n >= PARALLEL_MIN else _inv_ser
-        f(nblk, nb, P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, float(sign),
-          th1, th2, th3, reason, reach)
+        _run(_inv_run, n, A, B, (P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, float(sign),
+                                 th1, th2, th3, reason, reach))
     s3 = out + (3,)
     return th1.reshape(s3), th2.reshape(s3), th3.reshape(s3), reason.reshape(s3), reach.reshape(out)
 
@@ -526,9 +559,8 @@ def solve_forward(theta, table):
     reason = np.empty(n, dtype=np.int8)
     reach = np.empty(n, dtype=np.bool_)
     if n:
-        nblk, nb = _blocks(A, B)
-        f = _fwd_par if n >= PARALLEL_MIN else _fwd_ser
-        f(nblk, nb, T, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, pts, reason, reach)
+        _run(_fwd_run, n, A, B, (T, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, pts, reason,
+                                 reach))
     return pts.reshape(out + (3,)), reason.reshape(out), reach.reshape(out)
 
 
@@ -558,7 +590,7 @@ def forward_point(t1, t2, t3, Q, out):
 
 
 # ---------------------------------------------------------------------------- error models
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
     """Closed-loop ``dT/de`` at the pose (T, theta) into ``K[ko : ko + 75]`` (row-major 3 x 25,
     columns as ``parameter_names()``); returns the singularity flag of ``_check_singular``.
@@ -640,15 +672,9 @@ def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
                             Q, ia * qA + ib * qB, K, 75 * o, m, g, inv)
 
 
-@njit(parallel=True, **_OPTS)
-def _jac_par(nblk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
-    for blk in prange(nblk):
-        _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad)
-
-
 @njit(**_OPTS)
-def _jac_ser(nblk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
-    for blk in range(nblk):
+def _jac_run(blk0, blk1, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+    for blk in range(blk0, blk1):
         _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad)
 
 
@@ -659,13 +685,12 @@ def parameter_jacobian(points, theta, table):
     K = np.empty(n * 75)
     bad = np.empty(n, dtype=np.bool_)
     if n:
-        nblk, nb = _blocks(A, B)
-        f = _jac_par if n >= PARALLEL_MIN else _jac_ser
-        f(nblk, nb, T, st[0][0], st[0][1], H, st[1][0], st[1][1], Q, st[2][0], st[2][1], B, K, bad)
+        _run(_jac_run, n, A, B, (T, st[0][0], st[0][1], H, st[1][0], st[1][1], Q, st[2][0],
+                                 st[2][1], B, K, bad))
     return K.reshape(out + (3, 25)), bad.reshape(out)
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _model_point(x, y, z, Q, qo, e, model):
     """Position error of one point for the nominal table at ``Q[qo:]`` and the errors
     ``e (25,)``; ``model`` 0 is ``linear`` (closed loop, ``dT = -J_P^-1 sum_s g_s e_s`` without
@@ -750,15 +775,9 @@ def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
         flags[o] = fl
 
 
-@njit(parallel=True, **_OPTS)
-def _model_par(nblk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
-    for blk in prange(nblk):
-        _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags)
-
-
 @njit(**_OPTS)
-def _model_ser(nblk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
-    for blk in range(nblk):
+def _model_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
+    for blk in range(blk0, blk1):
         _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags)
 
 
@@ -772,10 +791,8 @@ def model_error(points, table, errors, model):
     flags = np.empty(n, dtype=np.int64)
     e = np.ascontiguousarray(errors, dtype=np.float64)
     if n:
-        nblk, nb = _blocks(A, B)
-        f = _model_par if n >= PARALLEL_MIN else _model_ser
-        f(nblk, nb, P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, e,
-          {"linear": 0, "paper": 1}[model], dP, flags)
+        _run(_model_run, n, A, B, (P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, e,
+                                   {"linear": 0, "paper": 1}[model], dP, flags))
     return dP.reshape(out + (3,)), flags.reshape(out)
 
 
@@ -789,7 +806,7 @@ COMPENSATION_STATUS = {
 }
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)
 def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
     """Iterative exact compensation of one point (the paper's scheme, exact predictor).
 
@@ -868,18 +885,10 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
         resid[o] = re
 
 
-@njit(parallel=True, **_OPTS)
-def _comp_par(nblk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
-              th, thn, before, resid, iters, status):
-    for blk in prange(nblk):
-        _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
-                    th, thn, before, resid, iters, status)
-
-
 @njit(**_OPTS)
-def _comp_ser(nblk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+def _comp_run(blk0, blk1, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
               th, thn, before, resid, iters, status):
-    for blk in range(nblk):
+    for blk in range(blk0, blk1):
         _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
                     th, thn, before, resid, iters, status)
 
@@ -910,10 +919,9 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
     iters = np.empty(n, dtype=np.int64)
     status = np.empty(n, dtype=np.int8)
     if n:
-        nblk, nb = _blocks(A, B)
-        f = _comp_par if n >= PARALLEL_MIN else _comp_ser
-        f(nblk, nb, P, st[0][0], st[0][1], Qn, st[1][0], st[1][1], Qa, st[2][0], st[2][1], B,
-          float(sign), float(tol), int(max_iter), th, thn, before, resid, iters, status)
+        _run(_comp_run, n, A, B, (P, st[0][0], st[0][1], Qn, st[1][0], st[1][1], Qa, st[2][0],
+                                  st[2][1], B, float(sign), float(tol), int(max_iter), th, thn,
+                                  before, resid, iters, status))
     return dict(theta=th.reshape(out + (3,)), theta_nominal=thn.reshape(out + (3,)),
                 error_before_mm=before.reshape(out), residual_mm=resid.reshape(out),
                 iterations=iters.reshape(out), status=status.reshape(out))
