@@ -690,89 +690,142 @@ def parameter_jacobian(points, theta, table):
     return K.reshape(out + (3, 25)), bad.reshape(out)
 
 
+@njit(inline="always", **_OPTS)
+def _model_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc,
+                 e_dr1, e_dr2, e_da, e_dc, e_dal, e_dth, e_re, e_rho, e_dd, model):
+    """One chain's share of the position error at the nominal inverse of (x, y, z).
+
+    model 1 (``paper``, eqs. 7-12 of the chain): returns (dx, dy, dz, 0, 0, code).
+    model 0 (``linear``): returns the row ``2 u_i`` of ``J_P``, ``r_i = sum_s g_s,i e_s,i`` and
+    ``|u_i|`` as (mx, my, mz, r_i, |u_i|, code); :func:`_model_solve` finishes."""
+    t1, t2, t3, code = _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, -1.0)
+    ok = code == 0
+    s1, c1 = sincos(t1 if ok else 0.0)
+    if model == 1:
+        s2, c2 = sincos(t2 if ok else 0.0)
+        s3, c3 = sincos(t3 if ok else 0.0)
+        lx = c2 * c3 * ca - s3 * sa
+        lz = -(c2 * c3 * sa + s3 * ca)
+        ax_ = kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca
+        az_ = kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa
+        dx = (ca * e_dr1 - ca * e_dr2 + c1 * ca * (e_da + e_re) + lx * (e_dc + e_rho)
+              + ax_ * e_dal - a * s1 * ca * e_dth)
+        dy = -s1 * (e_da + e_re) - s2 * c3 * (e_dc + e_rho) - a * c1 * e_dth
+        dz = (-sa * e_dr1 + sa * e_dr2 - c1 * sa * (e_da + e_re) + lz * (e_dc + e_rho)
+              + az_ * e_dal + a * s1 * sa * e_dth)
+        return dx, dy, dz, 0.0, 0.0, code
+    xl = a * c1 - kr
+    ux = x - xl * ca
+    uy = y - (-a * s1 - D)
+    uz = z - (-xl * sa)
+    radial = ux * ca - uz * sa
+    dxl = -a * s1
+    g_arm = -2.0 * (radial * c1 - uy * s1)
+    g_c = -2.0 * c
+    g_dal = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
+    g_dth = -2.0 * ((ux * (dxl * ca) + uy * (-a * c1)) + uz * (-dxl * sa))
+    ri = (-2.0 * radial * (e_dr1 - e_dr2) + g_arm * (e_da + e_re) + g_c * (e_dc + e_rho)
+          + g_dal * e_dal + g_dth * e_dth + 2.0 * uy * e_dd)
+    return 2.0 * ux, 2.0 * uy, 2.0 * uz, ri, math.sqrt(ux * ux + uy * uy + uz * uz), code
+
+
+@njit(inline="always", **_OPTS)
+def _model_solve(m00, m01, m02, r0, m10, m11, m12, r1, m20, m21, m22, r2, scale):
+    """``dT = -J_P^-1 r`` by the adjugate; returns (dx, dy, dz, singular)."""
+    A = m11 * m22 - m12 * m21
+    Bc = m12 * m20 - m10 * m22
+    C = m10 * m21 - m11 * m20
+    det = m00 * A + m01 * Bc + m02 * C
+    dx = -(A * r0 + (m02 * m21 - m01 * m22) * r1 + (m01 * m12 - m02 * m11) * r2) / det
+    dy = -(Bc * r0 + (m00 * m22 - m02 * m20) * r1 + (m02 * m10 - m00 * m12) * r2) / det
+    dz = -(C * r0 + (m01 * m20 - m00 * m21) * r1 + (m00 * m11 - m01 * m10) * r2) / det
+    return dx, dy, dz, not (abs(det) > 1e-10 * scale)
+
+
 @njit(**_OPTS)
 def _model_point(x, y, z, Q, qo, e, model):
     """Position error of one point for the nominal table at ``Q[qo:]`` and the errors
     ``e (25,)``; ``model`` 0 is ``linear`` (closed loop, ``dT = -J_P^-1 sum_s g_s e_s`` without
     forming the 75 coefficients), 1 is ``paper`` (eqs. 7-13). Returns (dx, dy, dz, flags):
     flags are the nominal inverse's packed reason codes, plus 64 if the pose is singular."""
+    v = np.empty((3, 6))
     packed = 0
-    dx = 0.0
-    dy = 0.0
-    dz = 0.0
-    m00 = m01 = m02 = m10 = m11 = m12 = m20 = m21 = m22 = 0.0
-    r0 = r1_ = r2_ = 0.0
-    scale = 8.0
     for i in range(3):
         o = qo + i * NPAR
-        ca = Q[o]
-        sa = Q[o + 1]
-        kr = Q[o + 2]
-        a = Q[o + 3]
-        c = Q[o + 4]
-        t1, t2, t3, code = _inv_chain_q(x, y, z, Q, o, -1.0)
+        v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], code = _model_chain(
+            x, y, z, Q[o], Q[o + 1], Q[o + 2], Q[o + 3], Q[o + 4], Q[o + 5], Q[o + 6], Q[o + 7],
+            Q[o + 8], e[i], e[3 + i], e[6 + i], e[9 + i], e[12 + i], e[15 + i], e[18 + i],
+            e[21 + i], e[24], model)
         packed += code << (2 * i)
-        e_dr1, e_dr2, e_da, e_dc = e[i], e[3 + i], e[6 + i], e[9 + i]
-        e_dal, e_dth, e_re, e_rho = e[12 + i], e[15 + i], e[18 + i], e[21 + i]
-        s1, c1 = sincos(t1 if code == 0 else 0.0)
-        if model == 1:
-            s2, c2 = sincos(t2 if code == 0 else 0.0)
-            s3, c3 = sincos(t3 if code == 0 else 0.0)
-            lx = c2 * c3 * ca - s3 * sa
-            lz = -(c2 * c3 * sa + s3 * ca)
-            ax_ = kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca
-            az_ = kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa
-            dx += (ca * e_dr1 - ca * e_dr2 + c1 * ca * (e_da + e_re) + lx * (e_dc + e_rho)
-                   + ax_ * e_dal - a * s1 * ca * e_dth)
-            dy += -s1 * (e_da + e_re) - s2 * c3 * (e_dc + e_rho) - a * c1 * e_dth
-            dz += (-sa * e_dr1 + sa * e_dr2 - c1 * sa * (e_da + e_re) + lz * (e_dc + e_rho)
-                   + az_ * e_dal + a * s1 * sa * e_dth)
-        else:
-            D = Q[o + 6]
-            xl = a * c1 - kr
-            ux = x - xl * ca
-            uy = y - (-a * s1 - D)
-            uz = z - (-xl * sa)
-            scale *= math.sqrt(ux * ux + uy * uy + uz * uz)
-            radial = ux * ca - uz * sa
-            dxl = -a * s1
-            g_arm = -2.0 * (radial * c1 - uy * s1)
-            g_c = -2.0 * c
-            g_dal = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
-            g_dth = -2.0 * ((ux * (dxl * ca) + uy * (-a * c1)) + uz * (-dxl * sa))
-            ri = (-2.0 * radial * (e_dr1 - e_dr2) + g_arm * (e_da + e_re) + g_c * (e_dc + e_rho)
-                  + g_dal * e_dal + g_dth * e_dth + 2.0 * uy * e[24])
-            if i == 0:
-                m00, m01, m02, r0 = 2.0 * ux, 2.0 * uy, 2.0 * uz, ri
-            elif i == 1:
-                m10, m11, m12, r1_ = 2.0 * ux, 2.0 * uy, 2.0 * uz, ri
-            else:
-                m20, m21, m22, r2_ = 2.0 * ux, 2.0 * uy, 2.0 * uz, ri
     if model == 1:
-        return dx, dy - e[24], dz, packed
-    A = m11 * m22 - m12 * m21
-    Bc = m12 * m20 - m10 * m22
-    C = m10 * m21 - m11 * m20
-    det = m00 * A + m01 * Bc + m02 * C
-    # dT = -adj(J_P) r / det
-    dx = -(A * r0 + (m02 * m21 - m01 * m22) * r1_ + (m01 * m12 - m02 * m11) * r2_) / det
-    dy = -(Bc * r0 + (m00 * m22 - m02 * m20) * r1_ + (m02 * m10 - m00 * m12) * r2_) / det
-    dz = -(C * r0 + (m01 * m20 - m00 * m21) * r1_ + (m00 * m11 - m01 * m10) * r2_) / det
-    return dx, dy, dz, packed + (64 if not (abs(det) > 1e-10 * scale) else 0)
+        return (v[0, 0] + v[1, 0] + v[2, 0], v[0, 1] + v[1, 1] + v[2, 1] - e[24],
+                v[0, 2] + v[1, 2] + v[2, 2], packed)
+    dx, dy, dz, sing = _model_solve(v[0, 0], v[0, 1], v[0, 2], v[0, 3], v[1, 0], v[1, 1],
+                                    v[1, 2], v[1, 3], v[2, 0], v[2, 1], v[2, 2], v[2, 3],
+                                    8.0 * v[0, 4] * v[1, 4] * v[2, 4])
+    return dx, dy, dz, packed + (64 if sing else 0)
 
 
 @njit(**_OPTS)
 def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
-    ia, b0, nrec = _block_range(blk, nb, B)
-    for ib in range(b0, b0 + nrec):
-        po = ia * pA + ib * pB
-        o = ia * B + ib
-        dx, dy, dz, fl = _model_point(P[po], P[po + 1], P[po + 2], Q, ia * qA + ib * qB, e, model)
-        ok = (fl & 63) == 0
+    ia, b0, m = _block_range(blk, nb, B)
+    o0 = ia * B + b0
+    qo = ia * qA + b0 * qB
+    if qB != 0:  # one nominal robot per point (not used by error_models): scalar path
+        for i in range(m):
+            po = ia * pA + (b0 + i) * pB
+            o = o0 + i
+            dx, dy, dz, fl = _model_point(P[po], P[po + 1], P[po + 2], Q, qo + i * qB, e, model)
+            ok = (fl & 63) == 0
+            out[3 * o] = dx if ok else math.nan
+            out[3 * o + 1] = dy if ok else math.nan
+            out[3 * o + 2] = dz if ok else math.nan
+            flags[o] = fl
+        return
+    buf = np.empty((3 + 15, BLOCK))
+    fl = np.zeros(BLOCK, dtype=np.int64)
+    _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
+    X, Y, Z = buf[0], buf[1], buf[2]
+    e_dd = e[24]
+    for k in range(3):
+        ko = qo + k * NPAR
+        ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
+        dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
+        e1, e2, e3, e4 = e[k], e[3 + k], e[6 + k], e[9 + k]
+        e5, e6, e7, e8 = e[12 + k], e[15 + k], e[18 + k], e[21 + k]
+        V0, V1, V2 = buf[3 + 5 * k], buf[4 + 5 * k], buf[5 + 5 * k]
+        V3, V4 = buf[6 + 5 * k], buf[7 + 5 * k]
+        sh = 2 * k
+        if model == 1:
+            for i in range(m):  # vectorised
+                V0[i], V1[i], V2[i], _r, _s, code = _model_chain(
+                    X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc,
+                    e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 1)
+                fl[i] += code << sh
+        else:
+            for i in range(m):  # vectorised
+                V0[i], V1[i], V2[i], V3[i], V4[i], code = _model_chain(
+                    X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc,
+                    e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 0)
+                fl[i] += code << sh
+    for i in range(m):
+        if model == 1:
+            dx = buf[3, i] + buf[8, i] + buf[13, i]
+            dy = buf[4, i] + buf[9, i] + buf[14, i] - e_dd
+            dz = buf[5, i] + buf[10, i] + buf[15, i]
+            f = fl[i]
+        else:
+            dx, dy, dz, sing = _model_solve(
+                buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[8, i], buf[9, i], buf[10, i],
+                buf[11, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i],
+                8.0 * buf[7, i] * buf[12, i] * buf[17, i])
+            f = fl[i] + (64 if sing else 0)
+        o = o0 + i
+        ok = (f & 63) == 0
         out[3 * o] = dx if ok else math.nan
         out[3 * o + 1] = dy if ok else math.nan
         out[3 * o + 2] = dz if ok else math.nan
-        flags[o] = fl
+        flags[o] = f
 
 
 @njit(**_OPTS)
@@ -872,17 +925,121 @@ def compensate_point(x, y, z, Qn, Qa, sign, tol, max_iter, out):
 @njit(**_OPTS)
 def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
                 th, thn, before, resid, iters, status):
-    ia, b0, nrec = _block_range(blk, nb, B)
-    for ib in range(b0, b0 + nrec):
-        po = ia * pA + ib * pB
-        o = ia * B + ib
-        st, it, be, re = _compensate(P[po], P[po + 1], P[po + 2], Qn, ia * nA + ib * nB,
-                                     Qa, ia * aA + ib * aB, sign, tol, max_iter,
-                                     th[3 * o: 3 * o + 3], thn[3 * o: 3 * o + 3])
-        status[o] = st
-        iters[o] = it
-        before[o] = be
-        resid[o] = re
+    ia, b0, m = _block_range(blk, nb, B)
+    o0 = ia * B + b0
+    if nB != 0 or aB != 0:  # robots change along the block: scalar path, point by point
+        for i in range(m):
+            po = ia * pA + (b0 + i) * pB
+            o = o0 + i
+            st, it, be, re = _compensate(P[po], P[po + 1], P[po + 2], Qn, ia * nA + (b0 + i) * nB,
+                                         Qa, ia * aA + (b0 + i) * aB, sign, tol, max_iter,
+                                         th[3 * o: 3 * o + 3], thn[3 * o: 3 * o + 3])
+            status[o] = st
+            iters[o] = it
+            before[o] = be
+            resid[o] = re
+        return
+    # Vectorised: every sweep updates all still-active points of the block with the same
+    # arithmetic as _compensate (masked by selects), until none is active.
+    buf = np.empty((14, BLOCK))
+    _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
+    X, Y, Z = buf[0], buf[1], buf[2]
+    CX, CY, CZ = buf[3], buf[4], buf[5]
+    T1, T2, T3 = buf[6], buf[7], buf[8]
+    N1, N2, N3 = buf[9], buf[10], buf[11]
+    BE, RE = buf[12], buf[13]
+    IT = np.zeros(BLOCK, dtype=np.int64)
+    ST = np.full(BLOCK, 3, dtype=np.int8)
+    ACT = np.ones(BLOCK, dtype=np.int8)
+    nan = math.nan
+    for i in range(m):
+        CX[i] = X[i]
+        CY[i] = Y[i]
+        CZ[i] = Z[i]
+        N1[i] = nan
+        N2[i] = nan
+        N3[i] = nan
+        BE[i] = nan
+        RE[i] = nan
+    n0 = ia * nA + b0 * nB
+    n1 = n0 + NPAR
+    n2 = n0 + 2 * NPAR
+    ao0 = ia * aA + b0 * aB
+    ao1 = ao0 + NPAR
+    ao2 = ao0 + 2 * NPAR
+    # nominal chains (inverse) and actual chains (forward), hoisted
+    nca1, nsa1, nkr1, na1, nc1, ndt1, nD1, naa1, ncc1 = (
+        Qn[n0], Qn[n0 + 1], Qn[n0 + 2], Qn[n0 + 3], Qn[n0 + 4], Qn[n0 + 5], Qn[n0 + 6],
+        Qn[n0 + 7], Qn[n0 + 8])
+    nca2, nsa2, nkr2, na2, nc2, ndt2, nD2, naa2, ncc2 = (
+        Qn[n1], Qn[n1 + 1], Qn[n1 + 2], Qn[n1 + 3], Qn[n1 + 4], Qn[n1 + 5], Qn[n1 + 6],
+        Qn[n1 + 7], Qn[n1 + 8])
+    nca3, nsa3, nkr3, na3, nc3, ndt3, nD3, naa3, ncc3 = (
+        Qn[n2], Qn[n2 + 1], Qn[n2 + 2], Qn[n2 + 3], Qn[n2 + 4], Qn[n2 + 5], Qn[n2 + 6],
+        Qn[n2 + 7], Qn[n2 + 8])
+    ca1, sa1, kr1, a1, d1, D1, c1s = (Qa[ao0], Qa[ao0 + 1], Qa[ao0 + 2], Qa[ao0 + 3],
+                                      Qa[ao0 + 5], Qa[ao0 + 6], Qa[ao0 + 8])
+    ca2, sa2, kr2, a2, d2, D2, c2s = (Qa[ao1], Qa[ao1 + 1], Qa[ao1 + 2], Qa[ao1 + 3],
+                                      Qa[ao1 + 5], Qa[ao1 + 6], Qa[ao1 + 8])
+    ca3, sa3, kr3, a3, d3, D3, c3s = (Qa[ao2], Qa[ao2 + 1], Qa[ao2 + 2], Qa[ao2 + 3],
+                                      Qa[ao2 + 5], Qa[ao2 + 6], Qa[ao2 + 8])
+    for it in range(1, max_iter + 1):
+        nact = 0
+        for i in range(m):  # vectorised
+            act = ACT[i] != 0
+            cx = CX[i]
+            cy = CY[i]
+            cz = CZ[i]
+            t1, _u, _v, k1 = _inv_chain(cx, cy, cz, nca1, nsa1, nkr1, na1, nc1, ndt1, nD1,
+                                        naa1, ncc1, sign)
+            t2, _u, _v, k2 = _inv_chain(cx, cy, cz, nca2, nsa2, nkr2, na2, nc2, ndt2, nD2,
+                                        naa2, ncc2, sign)
+            t3, _u, _v, k3 = _inv_chain(cx, cy, cz, nca3, nsa3, nkr3, na3, nc3, ndt3, nD3,
+                                        naa3, ncc3, sign)
+            bad_inv = (k1 | k2 | k3) != 0
+            px, py, pz, kf = _fwd_point(t1, t2, t3,
+                                        ca1, sa1, kr1, a1, d1, D1, c1s,
+                                        ca2, sa2, kr2, a2, d2, D2, c2s,
+                                        ca3, sa3, kr3, a3, d3, D3, c3s, False)
+            bad_fwd = kf != 0
+            rx = px - X[i]
+            ry = py - Y[i]
+            rz = pz - Z[i]
+            r = math.sqrt(rx * rx + ry * ry + rz * rz)
+            valid = act and not bad_inv and not bad_fwd
+            first = valid and it == 1
+            st = 1 if bad_inv else (2 if bad_fwd else (0 if r <= tol else 3))
+            still = act and st == 3
+            T1[i] = t1 if act else T1[i]
+            T2[i] = t2 if act else T2[i]
+            T3[i] = t3 if act else T3[i]
+            N1[i] = t1 if first else N1[i]
+            N2[i] = t2 if first else N2[i]
+            N3[i] = t3 if first else N3[i]
+            BE[i] = r if first else BE[i]
+            RE[i] = r if valid else RE[i]
+            IT[i] = it if act else IT[i]
+            ST[i] = st if act else ST[i]
+            CX[i] = (cx - rx) if still else cx
+            CY[i] = (cy - ry) if still else cy
+            CZ[i] = (cz - rz) if still else cz
+            ACT[i] = 1 if still else 0
+            nact += 1 if still else 0
+        if nact == 0:
+            break
+    for i in range(m):
+        o = o0 + i
+        failed = ST[i] == 1 or ST[i] == 2
+        th[3 * o] = nan if failed else T1[i]
+        th[3 * o + 1] = nan if failed else T2[i]
+        th[3 * o + 2] = nan if failed else T3[i]
+        thn[3 * o] = N1[i]
+        thn[3 * o + 1] = N2[i]
+        thn[3 * o + 2] = N3[i]
+        before[o] = BE[i]
+        resid[o] = RE[i]
+        iters[o] = IT[i]
+        status[o] = ST[i]
 
 
 @njit(**_OPTS)
