@@ -171,13 +171,12 @@ def sincos(x):
 
 # ---------------------------------------------------------------------------- per-point kernels
 @njit(inline="always", **_OPTS)
-def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
-    """One chain of the inverse: (theta commanded, theta2, theta3, reason code).
-
-    Same formulas, in the same order, as :func:`deltacomp.kinematics.solve_inverse`, except that
-    ``acos``, the wrap to (-pi, pi] and ``sin``/``cos`` of the arm angle are replaced by their
-    algebraic equivalents (``cos(phi +- psi)`` from ``cos phi = k0 / rr``, ``cos psi = q``).
-    """
+def _inv_core(x, y, z, ca, sa, kr, a, c, D, aa, cc, sign):
+    """The algebra of one chain of the inverse: ``(cos th, sin th, k0, t_y, s3, code)`` with
+    ``th`` the actual arm angle. Same formulas, in the same order, as
+    :func:`deltacomp.kinematics.solve_inverse`, except that ``acos``, the wrap to (-pi, pi] and
+    ``sin``/``cos`` of the arm angle are replaced by their algebraic equivalents
+    (``cos(phi +- psi)`` from ``cos phi = k0 / rr``, ``cos psi = q``)."""
     tx = x * ca - z * sa
     ty = y + D
     tz = x * sa + z * ca
@@ -188,19 +187,26 @@ def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
     rr = math.sqrt(kk + tt)
     E = 0.5 * (((kk + aa) + tt) - (cc - tz * tz))
     q = E / (a * rr)
-    th3 = atan2(s3, math.sqrt((1.0 - s3) * (1.0 + s3)))
     cphi = k0 / rr
     sphi = ty / rr
     sp = sign * math.sqrt((1.0 - q) * (1.0 + q))
     C = cphi * q + sphi * sp
     S = cphi * sp - sphi * q
-    th1 = atan2(S, C)
-    th2 = atan2(-ty - a * S, k0 - a * C)
     code = 0
     code = 2 if not (q <= 1.0) else code
     code = 3 if q < -1.0 else code
     code = 3 if rr == 0.0 else code
     code = 1 if not (abs(s3) <= 1.0) else code
+    return C, S, k0, ty, s3, code
+
+
+@njit(inline="always", **_OPTS)
+def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
+    """One chain of the inverse: (theta commanded, theta2, theta3, reason code)."""
+    C, S, k0, ty, s3, code = _inv_core(x, y, z, ca, sa, kr, a, c, D, aa, cc, sign)
+    th1 = atan2(S, C)
+    th2 = atan2(-ty - a * S, k0 - a * C)
+    th3 = atan2(s3, math.sqrt((1.0 - s3) * (1.0 + s3)))
     ok = code == 0
     nan = math.nan
     return (th1 - dth) if ok else nan, th2 if ok else nan, th3 if ok else nan, code
@@ -213,15 +219,21 @@ def _inv_chain_q(x, y, z, Q, qo, sign):
 
 
 @njit(inline="always", **_OPTS)
+def _elbow_cs(ct, st, ca, sa, kr, a, D):
+    """Sphere centre S of one chain from cos/sin of the actual arm angle (``elbow_centres``)."""
+    xl = a * ct - kr
+    return xl * ca, -a * st - D, -xl * sa
+
+
+@njit(inline="always", **_OPTS)
 def _elbow(th, ca, sa, kr, a, D, libm):
-    """Sphere centre S of one chain at actual arm angle ``th`` (see ``elbow_centres``)."""
+    """Sphere centre S of one chain at actual arm angle ``th``."""
     if libm:
         st = math.sin(th)
         ct = math.cos(th)
     else:
         st, ct = sincos(th)
-    xl = a * ct - kr
-    return xl * ca, -a * st - D, -xl * sa
+    return _elbow_cs(ct, st, ca, sa, kr, a, D)
 
 
 @njit(inline="always", **_OPTS)
@@ -234,6 +246,13 @@ def _fwd_point(t1, t2, t3,
     s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
     s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
     s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
+    return _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s)
+
+
+@njit(inline="always", **_OPTS)
+def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s):
+    """The point at distance ``c_i`` (``c_is = c_i^2``) from the three sphere centres, below
+    their plane: (x, y, z, reason code)."""
     e2x = s2x - s1x
     e2y = s2y - s1y
     e2z = s2z - s1z
@@ -321,12 +340,7 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
     buf = np.empty((6, BLOCK))
     code = np.empty(BLOCK, dtype=np.int8)
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
-    X = buf[0]
-    Y = buf[1]
-    Z = buf[2]
-    O1 = buf[3]
-    O2 = buf[4]
-    O3 = buf[5]
+    X, Y, Z, O1, O2, O3 = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
     for i in range(m):
         reach[o0 + i] = True
     for k in range(3):
@@ -369,12 +383,7 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
     buf = np.empty((6, BLOCK))
     code = np.empty(BLOCK, dtype=np.int8)
     _gather3(T, ia * tA + b0 * tB, tB, m, buf, 0)
-    T1 = buf[0]
-    T2 = buf[1]
-    T3 = buf[2]
-    O1 = buf[3]
-    O2 = buf[4]
-    O3 = buf[5]
+    T1, T2, T3, O1, O2, O3 = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
     o2 = qo + NPAR
     o3 = qo + 2 * NPAR
     ca1, sa1, kr1, a1, d1, D1, c1s = (Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5],
