@@ -144,6 +144,33 @@ def bench_batched(t: Table, sizes: list[int], repeat: int, models: bool) -> None
             bench_compensation(t, name, robot, P, rep)
 
 
+def bench_many_robots(t: Table, n_robots: int, repeat: int) -> None:
+    """The tolerance layout: N sampled robots (ChainArrays fields (N, 1, 3)) x the paper's 31
+    trajectory points, exact model = nominal inverse of the points + forward of every robot."""
+    rng = np.random.default_rng(3)
+    base = dc.DeltaRobot.paper()
+    nominal = base.chains()
+    e = rng.uniform(-0.02, 0.02, (n_robots, 25))
+    f = lambda k: e[:, 3 * k: 3 * k + 3]  # noqa: E731
+    ch = dc.ChainArrays(
+        r1=(base.r1 + f(0))[:, None], r2=(base.r2 + f(1))[:, None],
+        a=(base.a + f(2) + f(6))[:, None], c=(base.c + f(3) + f(7))[:, None],
+        alpha=(np.asarray(base.alpha) + f(4))[:, None], dtheta=f(5)[:, None],
+        D=(base.d + e[:, 24:25])[:, None])
+    pts = dc.paper_trajectory(dc.paper_times())
+    theta = kin.inverse(pts, nominal)
+
+    def exact_error() -> np.ndarray:
+        th = kin.inverse(pts, nominal)
+        return kin.solve_forward(th, ch).points - pts
+
+    n = n_robots * len(pts)
+    t.add(f"forward {n_robots:.0e} robots", "sampled", n, lambda: kin.solve_forward(theta, ch),
+          repeat, extra=f"x {len(pts)} points, params (N, 1, 3)")
+    t.add(f"error:exact {n_robots:.0e} robots", "sampled", n, exact_error, repeat,
+          extra="nominal inverse + forward of every robot")
+
+
 def bench_compensation(t: Table, name: str, robot: dc.DeltaRobot, P: np.ndarray, rep: int) -> None:
     n = len(P)
     try:
@@ -249,8 +276,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="force a backend (default: numba if importable)")
     ap.add_argument("--threads", type=int, default=None, help="numba threads (default: all cores)")
     ap.add_argument("--tolerance-robots", type=float, default=1e5,
-                    help="sampled robots of the tolerance run (default 1e5; the target is 1e6)")
-    ap.add_argument("--skip", default="", help="comma separated: batched,latency,calibration,tolerance")
+                    help="sampled robots of the tolerance and many-robot cases "
+                    "(default 1e5; the target is 1e6 x 31 points in 10 s)")
+    ap.add_argument("--skip", default="",
+                    help="comma separated: batched,robots,latency,calibration,tolerance")
     ap.add_argument("--json", metavar="FILE", help="write all results as JSON")
     args = ap.parse_args(argv)
 
@@ -276,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if "batched" not in skip:
         bench_batched(t, sizes, args.repeat, models=True)
+    if "robots" not in skip:
+        bench_many_robots(t, int(args.tolerance_robots), args.repeat)
     if "latency" not in skip:
         bench_latency(t)
     if "calibration" not in skip:

@@ -531,6 +531,11 @@ def _prepare(arrays_records):
     (array, number of trailing record dims)."""
     arrs = [np.ascontiguousarray(a, dtype=np.float64) for a, _ in arrays_records]
     nrec = [r for _, r in arrays_records]
+    if len(arrs) == 2 and arrs[1].ndim == nrec[1]:  # common case: one robot, any points
+        a = arrs[0]
+        out = a.shape[: a.ndim - nrec[0]]
+        rec = math.prod(a.shape[a.ndim - nrec[0]:])
+        return out, 1, math.prod(out), [(0, rec), (0, 0)], [a.reshape(-1), arrs[1].reshape(-1)]
     bshapes = [a.shape[: a.ndim - r] for a, r in zip(arrs, nrec)]
     recs = [int(np.prod(a.shape[a.ndim - r:], dtype=np.int64)) for a, r in zip(arrs, nrec)]
     out, A, B, strides = layout(bshapes, recs)

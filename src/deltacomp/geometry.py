@@ -329,9 +329,9 @@ class DeltaRobot:
     # ------------------------------------------------------------------ kinematics
     def solve_inverse(self, points: ArrayLike, *, branch: str = "outward"):
         """Full inverse kinematics; see :func:`deltacomp.kinematics.solve_inverse`."""
-        from .kinematics import solve_inverse
+        from .kinematics import robot_solve_inverse
 
-        return solve_inverse(points, self.chains(), branch=branch)
+        return robot_solve_inverse(self, points, branch)
 
     def inverse(self, points: ArrayLike, *, branch: str = "outward", unreachable: str = "raise"):
         """Commanded driving angles ``theta (..., 3)`` rad that put the tool at ``points`` mm.
@@ -346,9 +346,9 @@ class DeltaRobot:
 
     def solve_forward(self, theta: ArrayLike):
         """Full forward kinematics; see :func:`deltacomp.kinematics.solve_forward`."""
-        from .kinematics import solve_forward
+        from .kinematics import robot_solve_forward
 
-        return solve_forward(theta, self.chains())
+        return robot_solve_forward(self, theta)
 
     def forward(self, theta: ArrayLike, *, unreachable: str = "raise"):
         """Tool position ``(..., 3)`` mm of this (actual) robot for commanded ``theta (..., 3)`` rad."""

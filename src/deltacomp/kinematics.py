@@ -359,13 +359,19 @@ def solve_inverse(
     Runs the compiled kernels of :mod:`deltacomp._fast` when :func:`backend` is ``'numba'``,
     else :func:`_reference_solve_inverse`; the two agree to about 1e-15 rad.
     """
+    return _solve_inverse(points, chains, None, branch)
+
+
+def _solve_inverse(points, chains: ChainArrays, table, branch: str) -> InverseResult:
+    """:func:`solve_inverse` with an optional precomputed :func:`param_table` of ``chains``."""
     p = as_batch3(points, "points")
     if branch not in _BRANCHES:
         raise ValueError(f"branch: expected one of {sorted(_BRANCHES)}, got {branch!r}")
     fast = _fast()
     if fast is None:
         return _reference_solve_inverse(p, chains, branch=branch)
-    table = param_table(chains)
+    if table is None:
+        table = param_table(chains)
     _batch_shape(p, table, "points")
     th, th2, th3, reason, reach = fast.solve_inverse(p, table, _BRANCHES[branch])
     return InverseResult(theta=th, theta2=th2, theta3=th3, reachable=reach, reason=reason)
@@ -497,11 +503,17 @@ def solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardResult:
     -----
     Compiled kernels when :func:`backend` is ``'numba'``, else :func:`_reference_solve_forward`.
     """
+    return _solve_forward(theta, chains, None)
+
+
+def _solve_forward(theta, chains: ChainArrays, table) -> ForwardResult:
+    """:func:`solve_forward` with an optional precomputed :func:`param_table` of ``chains``."""
     th = as_batch3(theta, "theta")
     fast = _fast()
     if fast is None:
         return _reference_solve_forward(th, chains)
-    table = param_table(chains)
+    if table is None:
+        table = param_table(chains)
     _batch_shape(th, table, "theta")
     pts, reason, reach = fast.solve_forward(th, table)
     return ForwardResult(points=pts, reachable=reach, reason=reason)
@@ -582,7 +594,25 @@ def robot_inverse(robot, points: ArrayLike, branch: str, unreachable: str) -> ND
                                         _BRANCHES[branch], out)
             if not packed or unreachable == "nan":
                 return out
-    return inverse(points, robot.chains(), branch=branch, unreachable=unreachable)
+    if unreachable not in ("raise", "nan"):
+        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
+    res = robot_solve_inverse(robot, points, branch)
+    if unreachable == "raise":
+        res.raise_if_unreachable(points)
+    return res.theta
+
+
+def robot_solve_inverse(robot, points: ArrayLike, branch: str = "outward") -> InverseResult:
+    """:meth:`DeltaRobot.solve_inverse <deltacomp.geometry.DeltaRobot.solve_inverse>` (with the
+    robot's cached parameter table)."""
+    table = robot._kernel_table.reshape(3, NPAR) if _fast() is not None else None
+    return _solve_inverse(points, robot.chains(), table, branch)
+
+
+def robot_solve_forward(robot, theta: ArrayLike) -> ForwardResult:
+    """:meth:`DeltaRobot.solve_forward <deltacomp.geometry.DeltaRobot.solve_forward>`."""
+    table = robot._kernel_table.reshape(3, NPAR) if _fast() is not None else None
+    return _solve_forward(theta, robot.chains(), table)
 
 
 def robot_forward(robot, theta: ArrayLike, unreachable: str) -> NDArray[np.float64]:
@@ -596,7 +626,12 @@ def robot_forward(robot, theta: ArrayLike, unreachable: str) -> NDArray[np.float
             code = fast.forward_point(t[0], t[1], t[2], robot._kernel_table, out)
             if not code or unreachable == "nan":
                 return out
-    return forward(theta, robot.chains(), unreachable=unreachable)
+    if unreachable not in ("raise", "nan"):
+        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
+    res = robot_solve_forward(robot, theta)
+    if unreachable == "raise":
+        res.raise_if_unreachable(theta)
+    return res.points
 
 
 # --------------------------------------------------------------------------- loop Jacobian
