@@ -29,11 +29,12 @@ TOL_MM = 1e-9
 
 @contextmanager
 def backend(name):
+    previous = kin.backend()
     kin.set_backend(name)
     try:
         yield
     finally:
-        kin.set_backend(None)
+        kin.set_backend(previous)
 
 
 @pytest.fixture(autouse=True)

@@ -757,45 +757,10 @@ def _model_solve(m00, m01, m02, r0, m10, m11, m12, r1, m20, m21, m22, r2, scale)
 
 
 @njit(**_OPTS)
-def _model_point(x, y, z, Q, qo, e, model):
-    """Position error of one point for the nominal table at ``Q[qo:]`` and the errors
-    ``e (25,)``; ``model`` 0 is ``linear`` (closed loop, ``dT = -J_P^-1 sum_s g_s e_s`` without
-    forming the 75 coefficients), 1 is ``paper`` (eqs. 7-13). Returns (dx, dy, dz, flags):
-    flags are the nominal inverse's packed reason codes, plus 64 if the pose is singular."""
-    v = np.empty((3, 6))
-    packed = 0
-    for i in range(3):
-        o = qo + i * NPAR
-        v[i, 0], v[i, 1], v[i, 2], v[i, 3], v[i, 4], code = _model_chain(
-            x, y, z, Q[o], Q[o + 1], Q[o + 2], Q[o + 3], Q[o + 4], Q[o + 5], Q[o + 6], Q[o + 7],
-            Q[o + 8], e[i], e[3 + i], e[6 + i], e[9 + i], e[12 + i], e[15 + i], e[18 + i],
-            e[21 + i], e[24], model)
-        packed += code << (2 * i)
-    if model == 1:
-        return (v[0, 0] + v[1, 0] + v[2, 0], v[0, 1] + v[1, 1] + v[2, 1] - e[24],
-                v[0, 2] + v[1, 2] + v[2, 2], packed)
-    dx, dy, dz, sing = _model_solve(v[0, 0], v[0, 1], v[0, 2], v[0, 3], v[1, 0], v[1, 1],
-                                    v[1, 2], v[1, 3], v[2, 0], v[2, 1], v[2, 2], v[2, 3],
-                                    8.0 * v[0, 4] * v[1, 4] * v[2, 4])
-    return dx, dy, dz, packed + (64 if sing else 0)
-
-
-@njit(**_OPTS)
 def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
     ia, b0, m = _block_range(blk, nb, B)
     o0 = ia * B + b0
-    qo = ia * qA + b0 * qB
-    if qB != 0:  # one nominal robot per point (not used by error_models): scalar path
-        for i in range(m):
-            po = ia * pA + (b0 + i) * pB
-            o = o0 + i
-            dx, dy, dz, fl = _model_point(P[po], P[po + 1], P[po + 2], Q, qo + i * qB, e, model)
-            ok = (fl & 63) == 0
-            out[3 * o] = dx if ok else math.nan
-            out[3 * o + 1] = dy if ok else math.nan
-            out[3 * o + 2] = dz if ok else math.nan
-            flags[o] = fl
-        return
+    qo = ia * qA + b0 * qB  # qB == 0: one nominal robot (model_error checks)
     buf = np.empty((3 + 15, BLOCK))
     fl = np.zeros(BLOCK, dtype=np.int64)
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
@@ -852,6 +817,8 @@ def model_error(points, table, errors, model):
     """``dP`` of the ``'linear'`` or ``'paper'`` model at ``points`` for the nominal ``table``
     and the 25 ``errors``: returns dP (out + (3,)) and flags (out, int: packed nominal-inverse
     reason codes, +64 if parallel-singular); dP is NaN where the point is unreachable."""
+    if np.shape(table) != (3, NPAR):
+        raise ValueError(f"model_error: expected one robot's table (3, {NPAR}), got {np.shape(table)}")
     out, A, B, st, (P, Q) = _prepare([(points, 1), (table, 2)])
     n = A * B
     dP = np.empty(n * 3)

@@ -28,6 +28,15 @@ condition ``(k0 - a cos th1)^2 + (t_y + a sin th1)^2 = b0^2`` is the paper's qua
 Forward kinematics intersects the three spheres of radius ``c_i`` around the elbows (shifted by
 the platform radius and the tool offset) in closed form and keeps the solution below the plane of
 the elbows (the working branch).
+
+Backends
+--------
+:func:`solve_inverse`, :func:`solve_forward` (and the robot methods built on them) run the
+compiled kernels of :mod:`deltacomp._fast` when numba can be imported, else the NumPy functions
+``_reference_solve_inverse`` / ``_reference_solve_forward`` of this module, which are the
+reference the kernels are tested against (1e-12 rad, 1e-9 mm, identical reason codes).
+:func:`backend` tells which is in use, :func:`set_backend` or the environment variable
+``DELTACOMP_NO_NUMBA=1`` select the NumPy path. See ``docs/performance.md``.
 """
 
 from __future__ import annotations
@@ -61,6 +70,12 @@ __all__ = [
     "conditioning",
     "backend",
     "set_backend",
+    "NPAR",
+    "param_table",
+    "robot_inverse",
+    "robot_forward",
+    "robot_solve_inverse",
+    "robot_solve_forward",
 ]
 
 #: Reason codes of the per-chain ``reason`` arrays of inverse results.
