@@ -260,6 +260,24 @@ def test_results_do_not_depend_on_threads():
     assert np.array_equal(small.theta, outs[0][0][:100], equal_nan=True)
 
 
+def _child_inverse(n):
+    robot = dc.DeltaRobot.paper_table2()
+    pts = random_workspace_points(np.random.default_rng(0), n)
+    return robot.solve_inverse(pts).theta.sum()
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_threads_survive_fork():
+    """A process forked after a threaded batch (multiprocessing workers) still computes."""
+    import multiprocessing as mp
+
+    n = 2 * _fast.PARALLEL_MIN
+    here = _child_inverse(n)  # creates the thread pool in this process
+    with mp.get_context("fork").Pool(1) as pool:
+        there = pool.apply_async(_child_inverse, (n,)).get(timeout=60)
+    assert there == here
+
+
 def test_single_point_path_equals_batch(table2):
     rng = np.random.default_rng(3)
     for p in random_workspace_points(rng, 20):

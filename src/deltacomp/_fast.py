@@ -437,6 +437,18 @@ _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
 
 
+def _forget_pool_in_child() -> None:
+    # a forked child inherits the executor but not its threads: submitting to it would wait
+    # forever (e.g. multiprocessing workers forked after a large batch), so start afresh
+    global _pool, _pool_lock
+    _pool = None
+    _pool_lock = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
 def set_threads(n: int) -> None:
     """Number of threads of the batched kernels (default: ``NUMBA_NUM_THREADS`` or all cores).
     Results do not depend on it."""
