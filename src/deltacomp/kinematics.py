@@ -203,6 +203,18 @@ def as_batch3(x: ArrayLike, name: str) -> NDArray[np.float64]:
     return arr
 
 
+def _check_unreachable(unreachable: str) -> None:
+    if unreachable not in ("raise", "nan"):
+        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
+
+
+def _finish(res, arg, unreachable: str, attr: str):
+    """``res.<attr>`` after raising for unreachable entries if ``unreachable == 'raise'``."""
+    if unreachable == "raise":
+        res.raise_if_unreachable(arg)
+    return getattr(res, attr)
+
+
 def _first_indices(mask: NDArray[np.bool_], limit: int) -> list[tuple[int, ...]]:
     idx = np.argwhere(mask)[:limit]
     return [tuple(int(v) for v in row) for row in idx]
@@ -446,12 +458,8 @@ def inverse(
 
     ``unreachable='raise'`` raises :class:`UnreachableError`; ``'nan'`` leaves NaN there.
     """
-    if unreachable not in ("raise", "nan"):
-        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
-    res = solve_inverse(points, chains, branch=branch)
-    if unreachable == "raise":
-        res.raise_if_unreachable(points)
-    return res.theta
+    _check_unreachable(unreachable)
+    return _finish(solve_inverse(points, chains, branch=branch), points, unreachable, "theta")
 
 
 # --------------------------------------------------------------------------- forward
@@ -570,12 +578,8 @@ def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardRe
 
 def forward(theta: ArrayLike, chains: ChainArrays, *, unreachable: str = "raise") -> NDArray[np.float64]:
     """Tool position ``(..., 3)`` mm; see :func:`solve_forward`."""
-    if unreachable not in ("raise", "nan"):
-        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
-    res = solve_forward(theta, chains)
-    if unreachable == "raise":
-        res.raise_if_unreachable(theta)
-    return res.points
+    _check_unreachable(unreachable)
+    return _finish(solve_forward(theta, chains), theta, unreachable, "points")
 
 
 # --------------------------------------------------------------------------- one robot
@@ -609,12 +613,8 @@ def robot_inverse(robot, points: ArrayLike, branch: str, unreachable: str) -> ND
                                         _BRANCHES[branch], out)
             if not packed or unreachable == "nan":
                 return out
-    if unreachable not in ("raise", "nan"):
-        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
-    res = robot_solve_inverse(robot, points, branch)
-    if unreachable == "raise":
-        res.raise_if_unreachable(points)
-    return res.theta
+    _check_unreachable(unreachable)
+    return _finish(robot_solve_inverse(robot, points, branch), points, unreachable, "theta")
 
 
 def robot_solve_inverse(robot, points: ArrayLike, branch: str = "outward") -> InverseResult:
@@ -641,12 +641,8 @@ def robot_forward(robot, theta: ArrayLike, unreachable: str) -> NDArray[np.float
             code = fast.forward_point(t[0], t[1], t[2], robot._kernel_table, out)
             if not code or unreachable == "nan":
                 return out
-    if unreachable not in ("raise", "nan"):
-        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
-    res = robot_solve_forward(robot, theta)
-    if unreachable == "raise":
-        res.raise_if_unreachable(theta)
-    return res.points
+    _check_unreachable(unreachable)
+    return _finish(robot_solve_forward(robot, theta), theta, unreachable, "points")
 
 
 # --------------------------------------------------------------------------- loop Jacobian
