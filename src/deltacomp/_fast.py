@@ -852,6 +852,25 @@ COMPENSATION_STATUS = {
 }
 
 
+@njit(inline="always", **_OPTS)
+def _comp_chain(cx, cy, cz, ca, sa, kr, a, c, D, aa, cc, pca, psa, pkr, pa, pD, cd, sd, sign):
+    """Nominal inverse of one chain at the biased target ``c``, then the actual robot's sphere
+    centre for that command: (cos, sin of the nominal arm angle, centre x, y, z, code). The
+    commanded angle itself is not formed: the actual arm angle is the nominal one turned by
+    ``d = dtheta_actual - dtheta_nominal`` (``cd, sd = cos d, sin d``)."""
+    C, S, _k0, _ty, _s3, code = _inv_core(cx, cy, cz, ca, sa, kr, a, c, D, aa, cc, sign)
+    sx, sy, sz = _elbow_cs(C * cd - S * sd, S * cd + C * sd, pca, psa, pkr, pa, pD)
+    return C, S, sx, sy, sz, code
+
+
+@njit(inline="always", **_OPTS)
+def _comp_chain_q(cx, cy, cz, Qn, n, Qa, o, sign):
+    d = Qa[o + 5] - Qn[n + 5]
+    return _comp_chain(cx, cy, cz, Qn[n], Qn[n + 1], Qn[n + 2], Qn[n + 3], Qn[n + 4], Qn[n + 6],
+                       Qn[n + 7], Qn[n + 8], Qa[o], Qa[o + 1], Qa[o + 2], Qa[o + 3], Qa[o + 6],
+                       math.cos(d), math.sin(d), sign)
+
+
 @njit(**_OPTS)
 def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
     """Iterative exact compensation of one point (the paper's scheme, exact predictor).
@@ -859,7 +878,9 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
     Command the nominal inverse of the biased target ``c`` (first ``c = P``), drive the actual
     robot (exact forward), move ``c`` by minus the residual ``forward - P``; stop when
     ``|residual| <= tol`` mm. Writes the final commanded angles into ``th (3,)`` and the first
-    (nominal) ones into ``thn (3,)``. Returns (status, iterations, error_before, residual)."""
+    (nominal) ones into ``thn (3,)``. Returns (status, iterations, error_before, residual).
+    The arithmetic is that of the vectorised path of :func:`_comp_block`, operation for
+    operation, so both give the same bits."""
     cx = x
     cy = y
     cz = z
@@ -867,44 +888,48 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
     resid = math.nan
     status = 3
     it = 0
+    nan = math.nan
+    n1 = qn + NPAR
+    n2 = qn + 2 * NPAR
+    a1 = qa + NPAR
+    a2 = qa + 2 * NPAR
+    C1 = S1 = C2 = S2 = C3 = S3 = nan
+    N1 = M1 = N2 = M2 = N3 = M3 = nan
     for _ in range(max_iter):
         it += 1
-        bad = False
-        for k in range(3):
-            t, _t2, _t3, code = _inv_chain_q(cx, cy, cz, Qn, qn + k * NPAR, sign)
-            th[k] = t
-            bad = bad or code != 0
-        if bad:
+        c1, s1, s1x, s1y, s1z, k1 = _comp_chain_q(cx, cy, cz, Qn, qn, Qa, qa, sign)
+        c2, s2, s2x, s2y, s2z, k2 = _comp_chain_q(cx, cy, cz, Qn, n1, Qa, a1, sign)
+        c3, s3, s3x, s3y, s3z, k3 = _comp_chain_q(cx, cy, cz, Qn, n2, Qa, a2, sign)
+        if (k1 | k2 | k3) != 0:
             status = 1
             break
-        libm = not (max(abs(th[0]), abs(th[1]), abs(th[2])) < SINCOS_LIMIT)
-        px, py, pz, code = _fwd_point_q(th[0], th[1], th[2], Qa, qa, libm)
-        if code != 0:
+        px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                  Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8])
+        if kf != 0:
             status = 2
             break
+        C1, S1, C2, S2, C3, S3 = c1, s1, c2, s2, c3, s3
         rx = px - x
         ry = py - y
         rz = pz - z
         resid = math.sqrt(rx * rx + ry * ry + rz * rz)
         if it == 1:
             before = resid
-            thn[0] = th[0]
-            thn[1] = th[1]
-            thn[2] = th[2]
+            N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
         if resid <= tol:
             status = 0
             break
         cx -= rx
         cy -= ry
         cz -= rz
-    if it == 1 and status != 0 and status != 3:
-        thn[0] = math.nan
-        thn[1] = math.nan
-        thn[2] = math.nan
-    if status == 1 or status == 2:
-        th[0] = math.nan
-        th[1] = math.nan
-        th[2] = math.nan
+    failed = status == 1 or status == 2
+    th[0] = nan if failed else atan2(S1, C1) - Qn[qn + 5]
+    th[1] = nan if failed else atan2(S2, C2) - Qn[n1 + 5]
+    th[2] = nan if failed else atan2(S3, C3) - Qn[n2 + 5]
+    nominal_ok = it > 1 or not failed
+    thn[0] = atan2(M1, N1) - Qn[qn + 5] if nominal_ok else nan
+    thn[1] = atan2(M2, N2) - Qn[n1 + 5] if nominal_ok else nan
+    thn[2] = atan2(M3, N3) - Qn[n2 + 5] if nominal_ok else nan
     return status, it, before, resid
 
 
@@ -932,15 +957,15 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             before[o] = be
             resid[o] = re
         return
-    # Vectorised: every sweep updates all still-active points of the block with the same
-    # arithmetic as _compensate (masked by selects), until none is active.
-    buf = np.empty((14, BLOCK))
+    # Vectorised: every sweep applies the iteration of _compensate to all still-active points
+    # of the block (masked by selects) until none is active.
+    buf = np.empty((20, BLOCK))
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
     X, Y, Z = buf[0], buf[1], buf[2]
     CX, CY, CZ = buf[3], buf[4], buf[5]
-    T1, T2, T3 = buf[6], buf[7], buf[8]
-    N1, N2, N3 = buf[9], buf[10], buf[11]
-    BE, RE = buf[12], buf[13]
+    TC1, TS1, TC2, TS2, TC3, TS3 = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
+    NC1, NS1, NC2, NS2, NC3, NS3 = buf[12], buf[13], buf[14], buf[15], buf[16], buf[17]
+    BE, RE = buf[18], buf[19]
     IT = np.zeros(BLOCK, dtype=np.int64)
     ST = np.full(BLOCK, 3, dtype=np.int8)
     ACT = np.ones(BLOCK, dtype=np.int8)
@@ -949,33 +974,29 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
         CX[i] = X[i]
         CY[i] = Y[i]
         CZ[i] = Z[i]
-        N1[i] = nan
-        N2[i] = nan
-        N3[i] = nan
         BE[i] = nan
         RE[i] = nan
     n0 = ia * nA + b0 * nB
     n1 = n0 + NPAR
     n2 = n0 + 2 * NPAR
-    ao0 = ia * aA + b0 * aB
-    ao1 = ao0 + NPAR
-    ao2 = ao0 + 2 * NPAR
+    q0 = ia * aA + b0 * aB
+    q1 = q0 + NPAR
+    q2 = q0 + 2 * NPAR
     # nominal chains (inverse) and actual chains (forward), hoisted
-    nca1, nsa1, nkr1, na1, nc1, ndt1, nD1, naa1, ncc1 = (
-        Qn[n0], Qn[n0 + 1], Qn[n0 + 2], Qn[n0 + 3], Qn[n0 + 4], Qn[n0 + 5], Qn[n0 + 6],
-        Qn[n0 + 7], Qn[n0 + 8])
-    nca2, nsa2, nkr2, na2, nc2, ndt2, nD2, naa2, ncc2 = (
-        Qn[n1], Qn[n1 + 1], Qn[n1 + 2], Qn[n1 + 3], Qn[n1 + 4], Qn[n1 + 5], Qn[n1 + 6],
-        Qn[n1 + 7], Qn[n1 + 8])
-    nca3, nsa3, nkr3, na3, nc3, ndt3, nD3, naa3, ncc3 = (
-        Qn[n2], Qn[n2 + 1], Qn[n2 + 2], Qn[n2 + 3], Qn[n2 + 4], Qn[n2 + 5], Qn[n2 + 6],
-        Qn[n2 + 7], Qn[n2 + 8])
-    ca1, sa1, kr1, a1, d1, D1, c1s = (Qa[ao0], Qa[ao0 + 1], Qa[ao0 + 2], Qa[ao0 + 3],
-                                      Qa[ao0 + 5], Qa[ao0 + 6], Qa[ao0 + 8])
-    ca2, sa2, kr2, a2, d2, D2, c2s = (Qa[ao1], Qa[ao1 + 1], Qa[ao1 + 2], Qa[ao1 + 3],
-                                      Qa[ao1 + 5], Qa[ao1 + 6], Qa[ao1 + 8])
-    ca3, sa3, kr3, a3, d3, D3, c3s = (Qa[ao2], Qa[ao2 + 1], Qa[ao2 + 2], Qa[ao2 + 3],
-                                      Qa[ao2 + 5], Qa[ao2 + 6], Qa[ao2 + 8])
+    nca1, nsa1, nkr1, na1, nc1, nD1, naa1, ncc1 = (Qn[n0], Qn[n0 + 1], Qn[n0 + 2], Qn[n0 + 3],
+                                                   Qn[n0 + 4], Qn[n0 + 6], Qn[n0 + 7], Qn[n0 + 8])
+    nca2, nsa2, nkr2, na2, nc2, nD2, naa2, ncc2 = (Qn[n1], Qn[n1 + 1], Qn[n1 + 2], Qn[n1 + 3],
+                                                   Qn[n1 + 4], Qn[n1 + 6], Qn[n1 + 7], Qn[n1 + 8])
+    nca3, nsa3, nkr3, na3, nc3, nD3, naa3, ncc3 = (Qn[n2], Qn[n2 + 1], Qn[n2 + 2], Qn[n2 + 3],
+                                                   Qn[n2 + 4], Qn[n2 + 6], Qn[n2 + 7], Qn[n2 + 8])
+    ca1, sa1, kr1, a1, D1, c1s = Qa[q0], Qa[q0 + 1], Qa[q0 + 2], Qa[q0 + 3], Qa[q0 + 6], Qa[q0 + 8]
+    ca2, sa2, kr2, a2, D2, c2s = Qa[q1], Qa[q1 + 1], Qa[q1 + 2], Qa[q1 + 3], Qa[q1 + 6], Qa[q1 + 8]
+    ca3, sa3, kr3, a3, D3, c3s = Qa[q2], Qa[q2 + 1], Qa[q2 + 2], Qa[q2 + 3], Qa[q2 + 6], Qa[q2 + 8]
+    d1 = Qa[q0 + 5] - Qn[n0 + 5]
+    d2 = Qa[q1 + 5] - Qn[n1 + 5]
+    d3 = Qa[q2 + 5] - Qn[n2 + 5]
+    cd1, sd1, cd2, sd2 = math.cos(d1), math.sin(d1), math.cos(d2), math.sin(d2)
+    cd3, sd3 = math.cos(d3), math.sin(d3)
     for it in range(1, max_iter + 1):
         nact = 0
         for i in range(m):  # vectorised
@@ -983,32 +1004,39 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             cx = CX[i]
             cy = CY[i]
             cz = CZ[i]
-            t1, _u, _v, k1 = _inv_chain(cx, cy, cz, nca1, nsa1, nkr1, na1, nc1, ndt1, nD1,
-                                        naa1, ncc1, sign)
-            t2, _u, _v, k2 = _inv_chain(cx, cy, cz, nca2, nsa2, nkr2, na2, nc2, ndt2, nD2,
-                                        naa2, ncc2, sign)
-            t3, _u, _v, k3 = _inv_chain(cx, cy, cz, nca3, nsa3, nkr3, na3, nc3, ndt3, nD3,
-                                        naa3, ncc3, sign)
-            bad_inv = (k1 | k2 | k3) != 0
-            px, py, pz, kf = _fwd_point(t1, t2, t3,
-                                        ca1, sa1, kr1, a1, d1, D1, c1s,
-                                        ca2, sa2, kr2, a2, d2, D2, c2s,
-                                        ca3, sa3, kr3, a3, d3, D3, c3s, False)
-            bad_fwd = kf != 0
+            C1, S1, s1x, s1y, s1z, k1 = _comp_chain(cx, cy, cz, nca1, nsa1, nkr1, na1, nc1, nD1,
+                                                    naa1, ncc1, ca1, sa1, kr1, a1, D1, cd1, sd1,
+                                                    sign)
+            C2, S2, s2x, s2y, s2z, k2 = _comp_chain(cx, cy, cz, nca2, nsa2, nkr2, na2, nc2, nD2,
+                                                    naa2, ncc2, ca2, sa2, kr2, a2, D2, cd2, sd2,
+                                                    sign)
+            C3, S3, s3x, s3y, s3z, k3 = _comp_chain(cx, cy, cz, nca3, nsa3, nkr3, na3, nc3, nD3,
+                                                    naa3, ncc3, ca3, sa3, kr3, a3, D3, cd3, sd3,
+                                                    sign)
+            px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                      c1s, c2s, c3s)
             rx = px - X[i]
             ry = py - Y[i]
             rz = pz - Z[i]
             r = math.sqrt(rx * rx + ry * ry + rz * rz)
+            bad_inv = (k1 | k2 | k3) != 0
+            bad_fwd = kf != 0
             valid = act and not bad_inv and not bad_fwd
             first = valid and it == 1
             st = 1 if bad_inv else (2 if bad_fwd else (0 if r <= tol else 3))
             still = act and st == 3
-            T1[i] = t1 if act else T1[i]
-            T2[i] = t2 if act else T2[i]
-            T3[i] = t3 if act else T3[i]
-            N1[i] = t1 if first else N1[i]
-            N2[i] = t2 if first else N2[i]
-            N3[i] = t3 if first else N3[i]
+            TC1[i] = C1 if valid else TC1[i]
+            TS1[i] = S1 if valid else TS1[i]
+            TC2[i] = C2 if valid else TC2[i]
+            TS2[i] = S2 if valid else TS2[i]
+            TC3[i] = C3 if valid else TC3[i]
+            TS3[i] = S3 if valid else TS3[i]
+            NC1[i] = C1 if first else NC1[i]
+            NS1[i] = S1 if first else NS1[i]
+            NC2[i] = C2 if first else NC2[i]
+            NS2[i] = S2 if first else NS2[i]
+            NC3[i] = C3 if first else NC3[i]
+            NS3[i] = S3 if first else NS3[i]
             BE[i] = r if first else BE[i]
             RE[i] = r if valid else RE[i]
             IT[i] = it if act else IT[i]
@@ -1020,15 +1048,17 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             nact += 1 if still else 0
         if nact == 0:
             break
+    dn1, dn2, dn3 = Qn[n0 + 5], Qn[n1 + 5], Qn[n2 + 5]
     for i in range(m):
         o = o0 + i
         failed = ST[i] == 1 or ST[i] == 2
-        th[3 * o] = nan if failed else T1[i]
-        th[3 * o + 1] = nan if failed else T2[i]
-        th[3 * o + 2] = nan if failed else T3[i]
-        thn[3 * o] = N1[i]
-        thn[3 * o + 1] = N2[i]
-        thn[3 * o + 2] = N3[i]
+        nominal_ok = IT[i] > 1 or not failed
+        th[3 * o] = nan if failed else atan2(TS1[i], TC1[i]) - dn1
+        th[3 * o + 1] = nan if failed else atan2(TS2[i], TC2[i]) - dn2
+        th[3 * o + 2] = nan if failed else atan2(TS3[i], TC3[i]) - dn3
+        thn[3 * o] = atan2(NS1[i], NC1[i]) - dn1 if nominal_ok else nan
+        thn[3 * o + 1] = atan2(NS2[i], NC2[i]) - dn2 if nominal_ok else nan
+        thn[3 * o + 2] = atan2(NS3[i], NC3[i]) - dn3 if nominal_ok else nan
         before[o] = BE[i]
         resid[o] = RE[i]
         iters[o] = IT[i]
