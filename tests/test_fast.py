@@ -386,6 +386,12 @@ def test_error_models_unreachable_and_singular(table2):
         with backend("numpy"):
             want = dc.position_error(table2, pts, m, unreachable="nan")
         assert_close_nan(got, want, TOL_MM)
+    for m in em.LINEAR_MODELS:  # same NaN pattern (angle-free columns stay finite for 'paper')
+        got = dc.transfer_coefficients(table2, pts, m, unreachable="nan")
+        with backend("numpy"):
+            want = dc.transfer_coefficients(table2, pts, m, unreachable="nan")
+        assert_close_nan(got, want, 1e-12)
+        assert np.isfinite(got[0]).all()
     paper = dc.DeltaRobot.paper()
     with pytest.raises(dc.SingularPoseError):  # driven arms coplanar
         dc.parameter_jacobian(np.zeros((1, 3)), np.zeros((1, 3)), paper.chains())

@@ -54,6 +54,7 @@ __all__ = [
     "solve_forward",
     "parameter_jacobian",
     "model_error",
+    "paper_coefficients",
     "compensate_exact",
     "inverse_point",
     "forward_point",
@@ -1105,3 +1106,61 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
     return dict(theta=th.reshape(out + (3,)), theta_nominal=thn.reshape(out + (3,)),
                 error_before_mm=before.reshape(out), residual_mm=resid.reshape(out),
                 iterations=iters.reshape(out), status=status.reshape(out))
+
+
+# ---------------------------------------------------------------------------- paper coefficients
+@njit(**_OPTS)
+def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
+    """Eqs. (7), (9), (10), (12) per chain at the nominal pose (theta, theta2, theta3) into
+    ``K (..., 3, 25)``: the same entries as ``error_models._paper_coefficients``."""
+    ia, b0, nrec = _block_range(blk, nb, B)
+    for ib in range(b0, b0 + nrec):
+        o = ia * B + ib
+        ko = 75 * o
+        for i in range(3):
+            q = ia * qA + ib * qB + i * NPAR
+            ca = Q[q]
+            sa = Q[q + 1]
+            kr = Q[q + 2]
+            a = Q[q + 3]
+            c = Q[q + 4]
+            s1, c1 = sincos(T1[ia * aA + ib * aB + i])
+            s2, c2 = sincos(T2[ia * bA + ib * bB + i])
+            s3, c3 = sincos(T3[ia * cA + ib * cB + i])
+            cols = (
+                (ca, 0.0, -sa),  # dr1
+                (-ca, 0.0, sa),  # dr2
+                (c1 * ca, -s1, -c1 * sa),  # da
+                (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),  # dc
+                (kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca, 0.0,
+                 kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa),  # dalpha
+                (-a * s1 * ca, -a * c1, a * s1 * sa),  # dtheta
+            )
+            for s in range(6):
+                col = cols[s]
+                for r in range(3):
+                    K[ko + 25 * r + 3 * s + i] = col[r]
+            for r in range(3):  # Re acts as da (eq. 9), rho as dc (eq. 12)
+                K[ko + 25 * r + 18 + i] = K[ko + 25 * r + 6 + i]
+                K[ko + 25 * r + 21 + i] = K[ko + 25 * r + 9 + i]
+        K[ko + 24] = 0.0
+        K[ko + 49] = -1.0
+        K[ko + 74] = 0.0
+
+
+@njit(**_OPTS)
+def _paper_run(blk0, blk1, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
+    for blk in range(blk0, blk1):
+        _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K)
+
+
+def paper_coefficients(theta, theta2, theta3, table):
+    """The paper's transfer coefficients ``(..., 3, 25)`` at the nominal inverse solution
+    (``theta``, passive ``theta2``, ``theta3``, each (..., 3) rad) of the nominal ``table``."""
+    out, A, B, st, (T1, T2, T3, Q) = _prepare([(theta, 1), (theta2, 1), (theta3, 1), (table, 2)])
+    n = A * B
+    K = np.empty(n * 75)
+    if n:
+        _run(_paper_run, n, A, B, (T1, st[0][0], st[0][1], T2, st[1][0], st[1][1], T3, st[2][0],
+                                   st[2][1], Q, st[3][0], st[3][1], B, K))
+    return K.reshape(out + (3, 25))

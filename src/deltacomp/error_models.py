@@ -224,15 +224,21 @@ def transfer_coefficients(
     check_model(model, LINEAR_MODELS)
     nominal, p, res = _nominal_pose(robot, points, unreachable)
     if model == "paper":
+        fast = _kernels()
+        if fast is not None:
+            return fast.paper_coefficients(res.theta, res.theta2, res.theta3,
+                                           param_table(nominal.chains()))
         return _paper_coefficients(nominal, res.theta, res.theta2, res.theta3)
     ok = res.reachable
     theta = np.where(ok[..., None], res.theta, 0.0)
     fast = _kernels()
     if fast is not None:
-        K, bad = fast.parameter_jacobian(np.where(ok[..., None], p, 0.0), theta,
+        every = bool(ok.all())
+        K, bad = fast.parameter_jacobian(p if every else np.where(ok[..., None], p, 0.0),
+                                         res.theta if every else theta,
                                          param_table(nominal.chains()))
         if not (bad & ok).any():
-            return np.where(ok[..., None, None], K, np.nan)
+            return K if every else np.where(ok[..., None, None], K, np.nan)
     K = parameter_jacobian(np.where(ok[..., None], p, 0.0), theta, nominal.chains(), check=False)
     u = loop_vectors(np.where(ok[..., None], p, 0.0), theta, nominal.chains())
     det = np.linalg.det(2.0 * u)
