@@ -218,7 +218,7 @@ def bench_latency(t: Table) -> None:
 
             qn = robot._nominal_kernel_table
             qa = robot._kernel_table
-            out = np.empty(6)
+            out = np.empty(15)
 
             def comp_point() -> np.ndarray:  # what a scalar compensated inverse costs
                 x, y, z = p.tolist()

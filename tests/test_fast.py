@@ -421,10 +421,10 @@ def reference_compensation(robot, p, tol, max_iter):
     for it in range(1, max_iter + 1):
         th = kin._reference_solve_inverse(c, nominal.chains()).theta
         r = kin._reference_solve_forward(th, robot.chains()).points - p
-        if np.linalg.norm(r) <= tol:
-            return th, it
+        if np.linalg.norm(r) < tol:
+            return th, it, c, r
         c = c - r
-    return th, max_iter
+    return th, max_iter, c, r
 
 
 @given(seeds)
@@ -436,7 +436,7 @@ def test_compensation_kernel(seed):
     qa = kin.param_table(robot.chains())
     res = _fast.compensate_exact(pts, qn, qa, tol=1e-9, max_iter=50)
     assert (res["status"] == 0).all() and res["theta"].shape == (3, 4, 3)
-    assert (res["residual_mm"] <= 1e-9).all()
+    assert (res["residual_mm"] < 1e-9).all()
     reached = kin._reference_solve_forward(res["theta"], robot.chains()).points
     assert np.max(np.abs(reached - pts)) <= 1e-9
     # the same as direct compensation (the actual robot's own inverse) ...
@@ -444,20 +444,28 @@ def test_compensation_kernel(seed):
     assert np.max(np.abs(res["theta"] - direct)) < 1e-9
     # ... and as the scheme written in NumPy, iteration for iteration
     for ix in np.ndindex(3, 4):
-        th, it = reference_compensation(robot, pts[ix], 1e-9, 50)
+        th, it, target, resid = reference_compensation(robot, pts[ix], 1e-9, 50)
         # a residual within ~1e-13 mm of tol may stop one iteration apart (last-bit differences)
         assert abs(res["iterations"][ix] - it) <= 1
-        assert np.max(np.abs(th - res["theta"][ix])) < (1e-12 if res["iterations"][ix] == it else 1e-10)
+        same = res["iterations"][ix] == it
+        assert np.max(np.abs(th - res["theta"][ix])) < (1e-12 if same else 1e-10)
+        if same:
+            assert np.max(np.abs(target - res["target"][ix])) < 1e-9
+            assert np.max(np.abs(resid - res["residual"][ix])) < 1e-12
     nominal_theta = kin._reference_solve_inverse(pts, robot.chains(nominal=True)).theta
     assert np.allclose(res["theta_nominal"], nominal_theta, atol=1e-12)
     before = np.linalg.norm(kin._reference_solve_forward(nominal_theta, robot.chains()).points - pts, axis=-1)
     assert np.allclose(res["error_before_mm"], before, atol=1e-12)
+    assert np.allclose(np.linalg.norm(res["error_before"], axis=-1), before, atol=1e-12)
+    assert np.allclose(np.linalg.norm(res["residual"], axis=-1), res["residual_mm"], atol=1e-15)
     # single point kernel: same answer
-    out = np.empty(6)
+    out = np.empty(15)
     x, y, z = pts[1, 2]
     status, it, b, r = _fast.compensate_point(x, y, z, qn.reshape(-1), qa.reshape(-1), -1.0, 1e-9, 50, out)
     assert status == 0 and it == res["iterations"][1, 2]
     assert np.array_equal(out[:3], res["theta"][1, 2])
+    assert np.array_equal(out[6:9], res["target"][1, 2])
+    assert np.array_equal(out[9:15], np.concatenate([res["error_before"][1, 2], res["residual"][1, 2]]))
 
 
 def test_compensation_kernel_failures(table2):
@@ -467,6 +475,7 @@ def test_compensation_kernel_failures(table2):
     res = _fast.compensate_exact(pts, qn, qa, tol=1e-9, max_iter=50)
     assert res["status"].tolist() == [0, 1, 0]
     assert np.isnan(res["theta"][1]).all() and np.isnan(res["theta_nominal"][1]).all()
+    assert np.isnan(res["target"][1]).all() and res["iterations"].tolist() == [res["iterations"][0], 1, res["iterations"][2]]
     res = _fast.compensate_exact(pts[[0]], qn, qa, tol=1e-9, max_iter=2)
     assert res["status"].tolist() == [3] and res["iterations"].tolist() == [2]
     assert np.isfinite(res["theta"]).all() and res["residual_mm"][0] > 1e-9

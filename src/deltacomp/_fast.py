@@ -873,14 +873,15 @@ def _comp_chain_q(cx, cy, cz, Qn, n, Qa, o, sign):
 
 
 @njit(**_OPTS)
-def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
+def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
     """Iterative exact compensation of one point (the paper's scheme, exact predictor).
 
     Command the nominal inverse of the biased target ``c`` (first ``c = P``), drive the actual
     robot (exact forward), move ``c`` by minus the residual ``forward - P``; stop when
-    ``|residual| <= tol`` mm. Writes the final commanded angles into ``th (3,)`` and the first
-    (nominal) ones into ``thn (3,)``. Returns (status, iterations, error_before, residual).
-    The arithmetic is that of the vectorised path of :func:`_comp_block`, operation for
+    ``|residual| < tol`` mm. Writes the final commanded angles into ``th (3,)``, the first
+    (nominal) ones into ``thn (3,)`` and into ``vv (9,)`` the final biased target, the first
+    residual (the error before compensation) and the last one (vectors, mm). Returns (status,
+    evaluations, |error_before|, |residual|). The arithmetic is that of the vectorised path of :func:`_comp_block`, operation for
     operation, so both give the same bits."""
     cx = x
     cy = y
@@ -896,6 +897,8 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
     a2 = qa + 2 * NPAR
     C1 = S1 = C2 = S2 = C3 = S3 = nan
     N1 = M1 = N2 = M2 = N3 = M3 = nan
+    for k in range(9):
+        vv[k] = nan
     for _ in range(max_iter):
         it += 1
         c1, s1, s1x, s1y, s1z, k1 = _comp_chain_q(cx, cy, cz, Qn, qn, Qa, qa, sign)
@@ -914,10 +917,19 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
         ry = py - y
         rz = pz - z
         resid = math.sqrt(rx * rx + ry * ry + rz * rz)
+        vv[0] = cx
+        vv[1] = cy
+        vv[2] = cz
+        vv[6] = rx
+        vv[7] = ry
+        vv[8] = rz
         if it == 1:
             before = resid
             N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
-        if resid <= tol:
+            vv[3] = rx
+            vv[4] = ry
+            vv[5] = rz
+        if resid < tol:
             status = 0
             break
         cx -= rx
@@ -936,14 +948,16 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn):
 
 @njit(**_OPTS)
 def compensate_point(x, y, z, Qn, Qa, sign, tol, max_iter, out):
-    """One point: writes commanded angles to ``out[0:3]``, nominal ones to ``out[3:6]``; returns
-    (status, iterations, error_before_mm, residual_mm), see :data:`COMPENSATION_STATUS`."""
-    return _compensate(x, y, z, Qn, 0, Qa, 0, sign, tol, max_iter, out[0:3], out[3:6])
+    """One point, ``out (15,)``: commanded angles ``[0:3]``, nominal ones ``[3:6]``, final
+    biased target ``[6:9]``, error before ``[9:12]`` and residual ``[12:15]`` (mm); returns
+    (status, evaluations, |error_before| mm, |residual| mm), see :data:`COMPENSATION_STATUS`."""
+    return _compensate(x, y, z, Qn, 0, Qa, 0, sign, tol, max_iter, out[0:3], out[3:6],
+                       out[6:15])
 
 
 @njit(**_OPTS)
 def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
-                th, thn, before, resid, iters, status):
+                th, thn, vec, before, resid, iters, status):
     ia, b0, m = _block_range(blk, nb, B)
     o0 = ia * B + b0
     if nB != 0 or aB != 0:  # robots change along the block: scalar path, point by point
@@ -952,7 +966,8 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             o = o0 + i
             st, it, be, re = _compensate(P[po], P[po + 1], P[po + 2], Qn, ia * nA + (b0 + i) * nB,
                                          Qa, ia * aA + (b0 + i) * aB, sign, tol, max_iter,
-                                         th[3 * o: 3 * o + 3], thn[3 * o: 3 * o + 3])
+                                         th[3 * o: 3 * o + 3], thn[3 * o: 3 * o + 3],
+                                         vec[9 * o: 9 * o + 9])
             status[o] = st
             iters[o] = it
             before[o] = be
@@ -960,13 +975,15 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
         return
     # Vectorised: every sweep applies the iteration of _compensate to all still-active points
     # of the block (masked by selects) until none is active.
-    buf = np.empty((20, BLOCK))
+    buf = np.empty((29, BLOCK))
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
     X, Y, Z = buf[0], buf[1], buf[2]
     CX, CY, CZ = buf[3], buf[4], buf[5]
     TC1, TS1, TC2, TS2, TC3, TS3 = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
     NC1, NS1, NC2, NS2, NC3, NS3 = buf[12], buf[13], buf[14], buf[15], buf[16], buf[17]
     BE, RE = buf[18], buf[19]
+    QX, QY, QZ = buf[20], buf[21], buf[22]  # biased target of the last valid evaluation
+    BX, BY, BZ, RX, RY, RZ = buf[23], buf[24], buf[25], buf[26], buf[27], buf[28]
     IT = np.zeros(BLOCK, dtype=np.int64)
     ST = np.full(BLOCK, 3, dtype=np.int8)
     ACT = np.ones(BLOCK, dtype=np.int8)
@@ -977,6 +994,15 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
         CZ[i] = Z[i]
         BE[i] = nan
         RE[i] = nan
+        QX[i] = nan
+        QY[i] = nan
+        QZ[i] = nan
+        BX[i] = nan
+        BY[i] = nan
+        BZ[i] = nan
+        RX[i] = nan
+        RY[i] = nan
+        RZ[i] = nan
     n0 = ia * nA + b0 * nB
     n1 = n0 + NPAR
     n2 = n0 + 2 * NPAR
@@ -1024,7 +1050,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             bad_fwd = kf != 0
             valid = act and not bad_inv and not bad_fwd
             first = valid and it == 1
-            st = 1 if bad_inv else (2 if bad_fwd else (0 if r <= tol else 3))
+            st = 1 if bad_inv else (2 if bad_fwd else (0 if r < tol else 3))
             still = act and st == 3
             TC1[i] = C1 if valid else TC1[i]
             TS1[i] = S1 if valid else TS1[i]
@@ -1040,6 +1066,15 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             NS3[i] = S3 if first else NS3[i]
             BE[i] = r if first else BE[i]
             RE[i] = r if valid else RE[i]
+            QX[i] = cx if valid else QX[i]
+            QY[i] = cy if valid else QY[i]
+            QZ[i] = cz if valid else QZ[i]
+            BX[i] = rx if first else BX[i]
+            BY[i] = ry if first else BY[i]
+            BZ[i] = rz if first else BZ[i]
+            RX[i] = rx if valid else RX[i]
+            RY[i] = ry if valid else RY[i]
+            RZ[i] = rz if valid else RZ[i]
             IT[i] = it if act else IT[i]
             ST[i] = st if act else ST[i]
             CX[i] = (cx - rx) if still else cx
@@ -1060,6 +1095,16 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
         thn[3 * o] = atan2(NS1[i], NC1[i]) - dn1 if nominal_ok else nan
         thn[3 * o + 1] = atan2(NS2[i], NC2[i]) - dn2 if nominal_ok else nan
         thn[3 * o + 2] = atan2(NS3[i], NC3[i]) - dn3 if nominal_ok else nan
+        v = 9 * o
+        vec[v] = QX[i]
+        vec[v + 1] = QY[i]
+        vec[v + 2] = QZ[i]
+        vec[v + 3] = BX[i]
+        vec[v + 4] = BY[i]
+        vec[v + 5] = BZ[i]
+        vec[v + 6] = RX[i]
+        vec[v + 7] = RY[i]
+        vec[v + 8] = RZ[i]
         before[o] = BE[i]
         resid[o] = RE[i]
         iters[o] = IT[i]
@@ -1068,14 +1113,14 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
 
 @njit(**_OPTS)
 def _comp_run(blk0, blk1, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
-              th, thn, before, resid, iters, status):
+              th, thn, vec, before, resid, iters, status):
     for blk in range(blk0, blk1):
         _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
-                    th, thn, before, resid, iters, status)
+                    th, thn, vec, before, resid, iters, status)
 
 
 def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=50, sign=-1.0):
-    """Batched iterative exact compensation (see :func:`_compensate`).
+    """Batched iterative exact compensation (the scheme of :func:`_compensate`).
 
     Parameters
     ----------
@@ -1084,17 +1129,29 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
         Parameter tables (:func:`deltacomp.kinematics.param_table`) of the nominal robot (whose
         inverse is commanded) and of the actual robot (the predictor); all three broadcast.
     tol : float, mm
+        Stop when ``|residual| < tol``.
     max_iter : int
+        Maximum number of evaluations (nominal inverse + actual forward) per point.
+    sign : float
+        -1 for the elbow-outward branch (the paper's), +1 for inward.
 
     Returns
     -------
-    dict with theta, theta_nominal (out + (3,), rad), error_before_mm, residual_mm (out),
-    iterations (out, int64), status (out, int8; 0 = converged, see COMPENSATION_STATUS).
+    dict of arrays, ``out`` the broadcast batch shape:
+        ``theta``, ``theta_nominal`` (out + (3,), rad): final command (NaN for status 1, 2) and
+        the nominal inverse of the point (NaN if that failed); ``target`` (out + (3,), mm): the
+        biased target whose nominal inverse is ``theta``; ``error_before``, ``residual``
+        (out + (3,), mm): actual forward minus point at the first and at the last successful
+        evaluation, and their lengths ``error_before_mm``, ``residual_mm`` (out);
+        ``iterations`` (out, int64): evaluations made, so ``iterations - 1`` bias updates;
+        ``status`` (out, int8): :data:`COMPENSATION_STATUS` (1 on the first evaluation means
+        the point itself is outside the nominal workspace).
     """
     out, A, B, st, (P, Qn, Qa) = _prepare([(points, 1), (nominal_table, 2), (actual_table, 2)])
     n = A * B
     th = np.empty(n * 3)
     thn = np.empty(n * 3)
+    vec = np.empty(n * 9)
     before = np.empty(n)
     resid = np.empty(n)
     iters = np.empty(n, dtype=np.int64)
@@ -1102,8 +1159,10 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
     if n:
         _run(_comp_run, n, A, B, (P, st[0][0], st[0][1], Qn, st[1][0], st[1][1], Qa, st[2][0],
                                   st[2][1], B, float(sign), float(tol), int(max_iter), th, thn,
-                                  before, resid, iters, status))
+                                  vec, before, resid, iters, status))
+    v = vec.reshape(out + (3, 3))
     return dict(theta=th.reshape(out + (3,)), theta_nominal=thn.reshape(out + (3,)),
+                target=v[..., 0, :], error_before=v[..., 1, :], residual=v[..., 2, :],
                 error_before_mm=before.reshape(out), residual_mm=resid.reshape(out),
                 iterations=iters.reshape(out), status=status.reshape(out))
 
