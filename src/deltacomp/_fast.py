@@ -1,0 +1,1225 @@
+"""Compiled (numba) kernels of the kinematics, error models and compensation.
+
+This module is imported lazily by :mod:`deltacomp.kinematics` (see
+:func:`deltacomp.kinematics.backend`); it imports numba and compiles on first use, with
+``cache=True`` so a second process loads the machine code from ``__pycache__``. The plain NumPy
+functions of :mod:`deltacomp.kinematics` stay the reference, and ``tests/test_fast.py`` checks
+these kernels against them.
+
+Why not just numba on the NumPy formulas: the inverse needs three inverse trigonometric functions
+per chain and the forward a sine and a cosine per chain. The libm calls numba emits for
+``math.atan2`` cost about 20 ns each on this machine and they stop LLVM from vectorising the loop;
+:func:`atan2` and :func:`sincos` below are branch-free polynomial versions (about 2 ns per value
+in a vectorised loop, within 2 ulp of libm), so the whole per-point computation vectorises.
+
+Layout
+------
+Every kernel works on flat float64 buffers. The robot parameters come as a *parameter table*
+(:func:`deltacomp.kinematics.param_table`), shape ``(..., 3, NPAR)``: per chain ``cos alpha, sin alpha, r2 - r1, a,
+c, dtheta, D, a^2, c^2``. The batch dimensions of all operands (points, table, ...) are
+broadcast and coalesced by :func:`layout` into at most two dimensions ``(A, B)``; each operand
+then has element strides ``(sA, sB)`` (0 along a broadcast dimension), and output record
+``a * B + b`` belongs to batch index ``(a, b)``. Work is split into blocks of ``BLOCK`` records
+along ``B``; a batch of at least ``PARALLEL_MIN`` records is cut into one contiguous range of
+blocks per thread (:func:`set_threads`, default: all cores), each run by the same compiled
+function with the GIL released. Every record is computed by the same instructions whatever the
+number of threads, so results do not depend on it.
+
+Threads rather than numba's ``parallel=True``: a parallel-loop driver compiles the whole block
+function a second time (measured: 11-14 s more per kernel on first use), for the same speed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from fractions import Fraction
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "NPAR",
+    "BLOCK",
+    "PARALLEL_MIN",
+    "COMPENSATION_STATUS",
+    "set_threads",
+    "get_threads",
+    "layout",
+    "atan2",
+    "sincos",
+    "solve_inverse",
+    "solve_forward",
+    "parameter_jacobian",
+    "model_error",
+    "paper_coefficients",
+    "compensate_exact",
+    "inverse_point",
+    "forward_point",
+    "compensate_point",
+]
+
+from .kinematics import NPAR  # cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
+
+BLOCK = 1024  # records per work unit of the drivers
+PARALLEL_MIN = 4096  # smaller batches run on one thread (thread start-up costs ~10 us)
+
+_OPTS = dict(cache=True, error_model="numpy", boundscheck=False, nogil=True)
+
+# ---------------------------------------------------------------------------- elementary functions
+# pi/2 split into three doubles (Cody-Waite): P1 and P2 have 33 significant bits, so k * P1 and
+# k * P2 are exact for |k| < 2**20; derived here from pi's decimal expansion.
+_PI = Fraction("3.14159265358979323846264338327950288419716939937510582097494459")
+
+
+def _trunc(fr: Fraction, bits: int) -> Fraction:
+    _, e = math.frexp(float(fr))
+    scale = Fraction(2) ** (bits - e)
+    return Fraction(math.floor(fr * scale)) / scale
+
+
+_P1 = _trunc(_PI / 2, 33)
+_P2 = _trunc(_PI / 2 - _P1, 33)
+PIO2_1, PIO2_2, PIO2_3 = float(_P1), float(_P2), float(_PI / 2 - _P1 - _P2)
+TWO_OVER_PI = float(2 / _PI)
+PI = math.pi
+HALF_PI = 0.5 * math.pi
+SINCOS_LIMIT = 2.0**19  # |x| beyond this: libm's sin/cos (exact argument reduction)
+# atan(j / 8), j = 0..8: the centres of the argument reduction of atan2
+_ATAN_TABLE = np.array([math.atan(j / 8.0) for j in range(9)])
+# Taylor coefficients of atan(u) / u in u^2 (|u| <= 1/16: the 8th term is below 1e-19)
+_A3, _A5, _A7, _A9, _A11, _A13 = -1 / 3, 1 / 5, -1 / 7, 1 / 9, -1 / 11, 1 / 13
+# Taylor coefficients of sin and cos on |r| <= pi/4 (remainders below 1e-19)
+_S = [(-1) ** k / math.factorial(2 * k + 1) for k in range(9)]
+_C = [(-1) ** k / math.factorial(2 * k) for k in range(10)]
+S1, S2, S3, S4, S5, S6, S7, S8 = _S[1:]
+C1, C2, C3, C4, C5, C6, C7, C8, C9 = _C[1:]
+
+
+@njit(inline="always", **_OPTS)
+def atan2(y, x):
+    """``atan2(y, x)`` for finite or NaN ``x, y`` (not inf), within 2 ulp of libm, branch-free.
+
+    ``t = min/max`` of ``|x|, |y|`` is reduced around the nearest ``j/8`` with
+    ``atan(t) = atan(j/8) + atan(u)``, ``u = (t - j/8) / (1 + t j/8)``, ``|u| <= 1/16``, and
+    ``atan(u)`` is its Taylor series to ``u^13``; then the octant is restored. Signed zeros
+    behave as in C (``atan2(0, -0) = pi``).
+    """
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    big = ay if swap else ax
+    small = ax if swap else ay
+    t = small / big
+    bad = not (t == t)  # 0/0 or NaN input
+    t = 0.0 if bad else t
+    j = int(t * 8.0 + 0.5)
+    tj = j * 0.125
+    u = (small - tj * big) / (big + tj * small)
+    u = 0.0 if bad else u
+    u2 = u * u
+    s = _A13
+    s = s * u2 + _A11
+    s = s * u2 + _A9
+    s = s * u2 + _A7
+    s = s * u2 + _A5
+    s = s * u2 + _A3
+    r = _ATAN_TABLE[j] + (u + u * (u2 * s))
+    r = (HALF_PI - r) if swap else r
+    neg_x = x < 0.0 or (x == 0.0 and math.copysign(1.0, x) < 0.0)
+    r = (PI - r) if neg_x else r
+    neg_y = y < 0.0 or (y == 0.0 and math.copysign(1.0, y) < 0.0)
+    r = -r if neg_y else r
+    return math.nan if (x != x or y != y) else r
+
+
+@njit(inline="always", **_OPTS)
+def sincos(x):
+    """``(sin x, cos x)`` for ``|x| <= 2**19`` (Cody-Waite reduction by pi/2, Taylor series on
+    ``|r| <= pi/4``), within 2 ulp of libm, branch-free. Larger ``|x|`` gives garbage: callers
+    check :data:`SINCOS_LIMIT` and use libm there."""
+    k = math.floor(x * TWO_OVER_PI + 0.5)
+    r = ((x - k * PIO2_1) - k * PIO2_2) - k * PIO2_3
+    r2 = r * r
+    s = S8
+    s = s * r2 + S7
+    s = s * r2 + S6
+    s = s * r2 + S5
+    s = s * r2 + S4
+    s = s * r2 + S3
+    s = s * r2 + S2
+    s = s * r2 + S1
+    sr = r + r * (r2 * s)
+    c = C9
+    c = c * r2 + C8
+    c = c * r2 + C7
+    c = c * r2 + C6
+    c = c * r2 + C5
+    c = c * r2 + C4
+    c = c * r2 + C3
+    c = c * r2 + C2
+    c = c * r2 + C1
+    cr = 1.0 + r2 * c
+    q = int(k) & 3
+    sn = cr if (q & 1) else sr
+    cs = sr if (q & 1) else cr
+    sn = -sn if (q & 2) else sn
+    cs = -cs if ((q + 1) & 2) else cs
+    return sn, cs
+
+
+# ---------------------------------------------------------------------------- per-point kernels
+@njit(inline="always", **_OPTS)
+def _inv_core(x, y, z, ca, sa, kr, a, c, D, aa, cc, sign):
+    """The algebra of one chain of the inverse: ``(cos th, sin th, k0, t_y, s3, code)`` with
+    ``th`` the actual arm angle. Same formulas, in the same order, as
+    :func:`deltacomp.kinematics.solve_inverse`, except that ``acos``, the wrap to (-pi, pi] and
+    ``sin``/``cos`` of the arm angle are replaced by their algebraic equivalents
+    (``cos(phi +- psi)`` from ``cos phi = k0 / rr``, ``cos psi = q``)."""
+    tx = x * ca - z * sa
+    ty = y + D
+    tz = x * sa + z * ca
+    k0 = tx + kr
+    s3 = -tz / c
+    kk = k0 * k0
+    tt = ty * ty
+    rr = math.sqrt(kk + tt)
+    E = 0.5 * (((kk + aa) + tt) - (cc - tz * tz))
+    q = E / (a * rr)
+    cphi = k0 / rr
+    sphi = ty / rr
+    sp = sign * math.sqrt((1.0 - q) * (1.0 + q))
+    C = cphi * q + sphi * sp
+    S = cphi * sp - sphi * q
+    code = 0
+    code = 2 if not (q <= 1.0) else code
+    code = 3 if q < -1.0 else code
+    code = 3 if rr == 0.0 else code
+    code = 1 if not (abs(s3) <= 1.0) else code
+    return C, S, k0, ty, s3, code
+
+
+@njit(inline="always", **_OPTS)
+def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
+    """One chain of the inverse: (theta commanded, theta2, theta3, reason code)."""
+    C, S, k0, ty, s3, code = _inv_core(x, y, z, ca, sa, kr, a, c, D, aa, cc, sign)
+    th1 = atan2(S, C)
+    th2 = atan2(-ty - a * S, k0 - a * C)
+    th3 = atan2(s3, math.sqrt((1.0 - s3) * (1.0 + s3)))
+    ok = code == 0
+    nan = math.nan
+    return (th1 - dth) if ok else nan, th2 if ok else nan, th3 if ok else nan, code
+
+
+@njit(**_OPTS)
+def _inv_chain_q(x, y, z, Q, qo, sign):
+    return _inv_chain(x, y, z, Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 4], Q[qo + 5],
+                      Q[qo + 6], Q[qo + 7], Q[qo + 8], sign)
+
+
+@njit(inline="always", **_OPTS)
+def _elbow_cs(ct, st, ca, sa, kr, a, D):
+    """Sphere centre S of one chain from cos/sin of the actual arm angle (``elbow_centres``)."""
+    xl = a * ct - kr
+    return xl * ca, -a * st - D, -xl * sa
+
+
+@njit(inline="always", **_OPTS)
+def _elbow(th, ca, sa, kr, a, D, libm):
+    """Sphere centre S of one chain at actual arm angle ``th``."""
+    if libm:
+        st = math.sin(th)
+        ct = math.cos(th)
+    else:
+        st, ct = sincos(th)
+    return _elbow_cs(ct, st, ca, sa, kr, a, D)
+
+
+@njit(inline="always", **_OPTS)
+def _fwd_point(t1, t2, t3,
+               ca1, sa1, kr1, a1, d1, D1, c1s,
+               ca2, sa2, kr2, a2, d2, D2, c2s,
+               ca3, sa3, kr3, a3, d3, D3, c3s, libm):
+    """Forward kinematics of one pose: (x, y, z, reason code); the formulas and their order are
+    those of :func:`deltacomp.kinematics.solve_forward`."""
+    s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
+    s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
+    s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
+    return _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s)
+
+
+@njit(inline="always", **_OPTS)
+def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s):
+    """The point at distance ``c_i`` (``c_is = c_i^2``) from the three sphere centres, below
+    their plane: (x, y, z, reason code)."""
+    e2x = s2x - s1x
+    e2y = s2y - s1y
+    e2z = s2z - s1z
+    e3x = s3x - s1x
+    e3y = s3y - s1y
+    e3z = s3z - s1z
+    g22 = e2x * e2x + e2y * e2y + e2z * e2z
+    g33 = e3x * e3x + e3y * e3y + e3z * e3z
+    g23 = e2x * e3x + e2y * e3y + e2z * e3z
+    b2 = 0.5 * ((g22 + c1s) - c2s)
+    b3 = 0.5 * ((g33 + c1s) - c3s)
+    nx = e2y * e3z - e2z * e3y
+    ny = e2z * e3x - e2x * e3z
+    nz = e2x * e3y - e2y * e3x
+    det = nx * nx + ny * ny + nz * nz
+    u = (g33 * b2 - g23 * b3) / det
+    v = (g22 * b3 - g23 * b2) / det
+    hx = u * e2x + v * e3x
+    hy = u * e2y + v * e3y
+    hz = u * e2z + v * e3z
+    rem = c1s - (hx * hx + hy * hy + hz * hz)
+    s = math.sqrt((rem if rem > 0.0 else 0.0) / det)
+    s = -math.copysign(s, ny)
+    code = 0
+    code = 1 if (rem < -1e-12 * c1s or not (abs(rem) < math.inf)) else code
+    code = 2 if not (det > 1e-18 * (g22 * g33 + 1e-300)) else code
+    ok = code == 0
+    nan = math.nan
+    px = (s1x + hx) + s * nx
+    py = (s1y + hy) + s * ny
+    pz = (s1z + hz) + s * nz
+    return px if ok else nan, py if ok else nan, pz if ok else nan, code
+
+
+@njit(**_OPTS)
+def _fwd_point_q(t1, t2, t3, Q, qo, libm):
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    return _fwd_point(t1, t2, t3,
+                      Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5], Q[qo + 6], Q[qo + 8],
+                      Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5], Q[o2 + 6], Q[o2 + 8],
+                      Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5], Q[o3 + 6], Q[o3 + 8],
+                      libm)
+
+
+# ---------------------------------------------------------------------------- block processors
+# Each block copies its records into structure-of-arrays scratch rows (contiguous, so that LLVM
+# vectorises the arithmetic), computes, and scatters the results into the outputs.
+@njit(inline="always", **_OPTS)
+def _block_range(blk, nb, B):
+    ia = blk // nb
+    b0 = (blk - ia * nb) * BLOCK
+    return ia, b0, min(b0 + BLOCK, B) - b0
+
+
+@njit(inline="always", **_OPTS)
+def _gather3(V, vo, vB, m, buf, row):
+    for i in range(m):
+        o = vo + i * vB
+        buf[row, i] = V[o]
+        buf[row + 1, i] = V[o + 1]
+        buf[row + 2, i] = V[o + 2]
+
+
+@njit(**_OPTS)
+def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
+    ia, b0, m = _block_range(blk, nb, B)
+    o0 = ia * B + b0
+    qo = ia * qA + b0 * qB
+    if qB != 0:  # parameters change along the block (one robot per point): scalar path
+        for i in range(m):
+            po = ia * pA + (b0 + i) * pB
+            allok = True
+            for k in range(3):
+                t, t2, t3, code = _inv_chain_q(P[po], P[po + 1], P[po + 2], Q,
+                                               qo + i * qB + k * NPAR, sign)
+                o = 3 * (o0 + i) + k
+                th1[o] = t
+                th2[o] = t2
+                th3[o] = t3
+                reason[o] = code
+                allok = allok and code == 0
+            reach[o0 + i] = allok
+        return
+    buf = np.empty((6, BLOCK))
+    code = np.empty(BLOCK, dtype=np.int8)
+    _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
+    X, Y, Z, O1, O2, O3 = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
+    for i in range(m):
+        reach[o0 + i] = True
+    for k in range(3):
+        ko = qo + k * NPAR
+        ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
+        dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
+        for i in range(m):  # vectorised
+            O1[i], O2[i], O3[i], code[i] = _inv_chain(
+                X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc, sign)
+        for i in range(m):
+            o = 3 * (o0 + i) + k
+            th1[o] = O1[i]
+            th2[o] = O2[i]
+            th3[o] = O3[i]
+            reason[o] = code[i]
+            if code[i] != 0:
+                reach[o0 + i] = False
+
+
+@njit(**_OPTS)
+def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+    ia, b0, m = _block_range(blk, nb, B)
+    o0 = ia * B + b0
+    qo = ia * qA + b0 * qB
+    if qB != 0:  # one robot per pose: scalar path
+        for i in range(m):
+            to = ia * tA + (b0 + i) * tB
+            t1 = T[to]
+            t2 = T[to + 1]
+            t3 = T[to + 2]
+            libm = not (max(abs(t1), abs(t2), abs(t3)) < SINCOS_LIMIT)
+            px, py, pz, c = _fwd_point_q(t1, t2, t3, Q, qo + i * qB, libm)
+            o = o0 + i
+            out[3 * o] = px
+            out[3 * o + 1] = py
+            out[3 * o + 2] = pz
+            reason[o] = c
+            reach[o] = c == 0
+        return
+    buf = np.empty((6, BLOCK))
+    code = np.empty(BLOCK, dtype=np.int8)
+    _gather3(T, ia * tA + b0 * tB, tB, m, buf, 0)
+    T1, T2, T3, O1, O2, O3 = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    ca1, sa1, kr1, a1, d1, D1, c1s = (Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5],
+                                      Q[qo + 6], Q[qo + 8])
+    ca2, sa2, kr2, a2, d2, D2, c2s = (Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5],
+                                      Q[o2 + 6], Q[o2 + 8])
+    ca3, sa3, kr3, a3, d3, D3, c3s = (Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5],
+                                      Q[o3 + 6], Q[o3 + 8])
+    for i in range(m):  # vectorised
+        O1[i], O2[i], O3[i], code[i] = _fwd_point(
+            T1[i], T2[i], T3[i],
+            ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
+            ca3, sa3, kr3, a3, d3, D3, c3s, False)
+    big = False
+    for i in range(m):
+        o = o0 + i
+        out[3 * o] = O1[i]
+        out[3 * o + 1] = O2[i]
+        out[3 * o + 2] = O3[i]
+        reason[o] = code[i]
+        reach[o] = code[i] == 0
+        big = big or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
+    if big:  # rare: huge angles need libm's exact argument reduction
+        for i in range(m):
+            if max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
+                continue
+            o = o0 + i
+            px, py, pz, c = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo, True)
+            out[3 * o] = px
+            out[3 * o + 1] = py
+            out[3 * o + 2] = pz
+            reason[o] = c
+            reach[o] = c == 0
+
+
+@njit(**_OPTS)
+def _inv_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach):
+    for blk in range(blk0, blk1):
+        _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, reach)
+
+
+@njit(**_OPTS)
+def _fwd_run(blk0, blk1, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+    for blk in range(blk0, blk1):
+        _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach)
+
+
+# ---------------------------------------------------------------------------- threads
+_threads = max(1, int(os.environ.get("NUMBA_NUM_THREADS", 0) or os.cpu_count() or 1))
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def _forget_pool_in_child() -> None:
+    # a forked child inherits the executor but not its threads: submitting to it would wait
+    # forever (e.g. multiprocessing workers forked after a large batch), so start afresh
+    global _pool, _pool_lock
+    _pool = None
+    _pool_lock = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
+def set_threads(n: int) -> None:
+    """Number of threads of the batched kernels (default: ``NUMBA_NUM_THREADS`` or all cores).
+    Results do not depend on it."""
+    global _threads, _pool
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"threads: expected a positive number, got {n}")
+    with _pool_lock:
+        if _pool is not None and n != _threads:
+            _pool.shutdown(wait=True)
+            _pool = None
+        _threads = n
+
+
+def get_threads() -> int:
+    """Number of threads of the batched kernels."""
+    return _threads
+
+
+def _run(kernel, n, A, B, args):
+    """Run ``kernel(blk0, blk1, nb, *args)`` over all blocks, on several threads if large."""
+    global _pool
+    nb = (B + BLOCK - 1) // BLOCK
+    nblk = A * nb
+    nt = min(_threads, nblk) if n >= PARALLEL_MIN else 1
+    if nt <= 1:
+        kernel(0, nblk, nb, *args)
+        return
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=_threads, thread_name_prefix="deltacomp")
+        pool = _pool
+    cuts = [nblk * k // nt for k in range(nt + 1)]
+    futures = [pool.submit(kernel, cuts[k], cuts[k + 1], nb, *args) for k in range(1, nt)]
+    kernel(cuts[0], cuts[1], nb, *args)  # the calling thread does the first range
+    for f in futures:
+        f.result()
+
+
+# ---------------------------------------------------------------------------- layout helpers
+def layout(batch_shapes, record_sizes):
+    """Broadcast the batch shapes of C-contiguous operands and coalesce them to ``(A, B)``.
+
+    Parameters
+    ----------
+    batch_shapes : list of tuple
+        Batch shape of each operand (its shape without the trailing record dims).
+    record_sizes : list of int
+        Number of float64 elements per record of each operand.
+
+    Returns
+    -------
+    out_shape : tuple
+        The broadcast batch shape.
+    A, B : int
+    strides : list of (int, int) or None
+        Element strides of each operand along A and B; None if the broadcast does not coalesce
+        into two dimensions (the caller then materialises the operands).
+    """
+    out = np.broadcast_shapes(*batch_shapes)
+    nd = len(out)
+    per_op = []
+    for bs, rec in zip(batch_shapes, record_sizes):
+        bs = (1,) * (nd - len(bs)) + tuple(bs)
+        st, acc = [0] * nd, rec
+        for i in range(nd - 1, -1, -1):
+            st[i] = acc if bs[i] != 1 else 0
+            acc *= bs[i]
+        per_op.append(st)
+    groups: list[list] = []  # innermost first: [size, [strides...]]
+    for i in range(nd - 1, -1, -1):
+        n = out[i]
+        if n == 1:
+            continue
+        s = [st[i] for st in per_op]
+        if groups:
+            size, gs = groups[-1]
+            if all(s[k] == gs[k] * size for k in range(len(s))):
+                groups[-1][0] = size * n
+                continue
+        groups.append([n, s])
+    if len(groups) > 2:
+        return out, 0, 0, None
+    while len(groups) < 2:
+        groups.append([1, [0] * len(per_op)])
+    (B, sb), (A, sa) = groups
+    return out, A, B, [(sa[k], sb[k]) for k in range(len(per_op))]
+
+
+def _prepare(arrays_records):
+    """Contiguous float64 operands, their layout, and flat views. ``arrays_records`` is a list of
+    (array, number of trailing record dims)."""
+    arrs = [np.ascontiguousarray(a, dtype=np.float64) for a, _ in arrays_records]
+    nrec = [r for _, r in arrays_records]
+    if len(arrs) == 2 and arrs[1].ndim == nrec[1]:  # common case: one robot, any points
+        a = arrs[0]
+        out = a.shape[: a.ndim - nrec[0]]
+        rec = math.prod(a.shape[a.ndim - nrec[0]:])
+        return out, 1, math.prod(out), [(0, rec), (0, 0)], [a.reshape(-1), arrs[1].reshape(-1)]
+    bshapes = [a.shape[: a.ndim - r] for a, r in zip(arrs, nrec)]
+    recs = [int(np.prod(a.shape[a.ndim - r:], dtype=np.int64)) for a, r in zip(arrs, nrec)]
+    out, A, B, strides = layout(bshapes, recs)
+    if strides is None:  # more than two dims after coalescing: materialise
+        arrs = [np.ascontiguousarray(np.broadcast_to(a, out + a.shape[a.ndim - r:]))
+                for a, r in zip(arrs, nrec)]
+        out, A, B, strides = layout([out] * len(arrs), recs)
+    return out, A, B, strides, [a.reshape(-1) for a in arrs]
+
+
+# ---------------------------------------------------------------------------- batched entry points
+def solve_inverse(points, table, sign):
+    """Batched inverse. ``points (..., 3)`` and ``table (..., 3, NPAR)`` broadcast.
+
+    Returns theta, theta2, theta3 (out + (3,)), reason int8 (out + (3,)), reachable (out)."""
+    out, A, B, st, (P, Q) = _prepare([(points, 1), (table, 2)])
+    n = A * B
+    th1 = np.empty(n * 3)
+    th2 = np.empty(n * 3)
+    th3 = np.empty(n * 3)
+    reason = np.empty(n * 3, dtype=np.int8)
+    reach = np.empty(n, dtype=np.bool_)
+    if n:
+        _run(_inv_run, n, A, B, (P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, float(sign),
+                                 th1, th2, th3, reason, reach))
+    s3 = out + (3,)
+    return th1.reshape(s3), th2.reshape(s3), th3.reshape(s3), reason.reshape(s3), reach.reshape(out)
+
+
+def solve_forward(theta, table):
+    """Batched forward. Returns points (out + (3,)), reason int8 (out), reachable (out)."""
+    out, A, B, st, (T, Q) = _prepare([(theta, 1), (table, 2)])
+    n = A * B
+    pts = np.empty(n * 3)
+    reason = np.empty(n, dtype=np.int8)
+    reach = np.empty(n, dtype=np.bool_)
+    if n:
+        _run(_fwd_run, n, A, B, (T, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, pts, reason,
+                                 reach))
+    return pts.reshape(out + (3,)), reason.reshape(out), reach.reshape(out)
+
+
+# ---------------------------------------------------------------------------- single points
+@njit(**_OPTS)
+def inverse_point(x, y, z, Q, sign, out):
+    """Inverse of one point on the robot of the flat table ``Q (3 * NPAR,)``: writes the three
+    commanded angles into ``out (3,)`` (NaN where unreachable) and returns the three reason codes
+    packed as ``c1 + 4 c2 + 16 c3`` (0: reachable)."""
+    packed = 0
+    for k in range(3):
+        t, _, _, code = _inv_chain_q(x, y, z, Q, k * NPAR, sign)
+        out[k] = t
+        packed += code << (2 * k)
+    return packed
+
+
+@njit(**_OPTS)
+def forward_point(t1, t2, t3, Q, out):
+    """Forward kinematics of one pose; writes ``out (3,)`` and returns the reason code."""
+    libm = not (max(abs(t1), abs(t2), abs(t3)) < SINCOS_LIMIT)
+    px, py, pz, code = _fwd_point_q(t1, t2, t3, Q, 0, libm)
+    out[0] = px
+    out[1] = py
+    out[2] = pz
+    return code
+
+
+# ---------------------------------------------------------------------------- error models
+@njit(**_OPTS)
+def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
+    """Closed-loop ``dT/de`` at the pose (T, theta) into ``K[ko : ko + 75]`` (row-major 3 x 25,
+    columns as ``parameter_names()``); returns the singularity flag of ``_check_singular``.
+    Formulas of :func:`deltacomp.error_models.constraint_partials`."""
+    # rows of J_P = 2 u_i (m) and the per-chain partials g_s,i (g); scratch m, inv (3, 3), g (9, 3)
+    scale = 8.0
+    for i in range(3):
+        o = qo + i * NPAR
+        ca = Q[o]
+        sa = Q[o + 1]
+        kr = Q[o + 2]
+        a = Q[o + 3]
+        c = Q[o + 4]
+        D = Q[o + 6]
+        th = (t1 if i == 0 else (t2 if i == 1 else t3)) + Q[o + 5]
+        if abs(th) < SINCOS_LIMIT:
+            st, ct = sincos(th)
+        else:
+            st = math.sin(th)
+            ct = math.cos(th)
+        xl = a * ct - kr
+        ux = tx_ - xl * ca
+        uy = ty_ - (-a * st - D)
+        uz = tz_ - (-xl * sa)
+        m[i, 0] = 2.0 * ux
+        m[i, 1] = 2.0 * uy
+        m[i, 2] = 2.0 * uz
+        scale *= math.sqrt(ux * ux + uy * uy + uz * uz)
+        radial = ux * ca - uz * sa
+        dxl = -a * st
+        g_arm = -2.0 * (radial * ct - uy * st)
+        g_c = -2.0 * c
+        g[0, i] = -2.0 * radial
+        g[1, i] = 2.0 * radial
+        g[2, i] = g_arm
+        g[3, i] = g_c
+        g[4, i] = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
+        g[5, i] = -2.0 * ((ux * (dxl * ca) + uy * (-a * ct)) + uz * (-dxl * sa))
+        g[6, i] = g_arm
+        g[7, i] = g_c
+        g[8, i] = 2.0 * uy
+    a_, b_, c_ = m[0, 0], m[0, 1], m[0, 2]
+    d_, e_, f_ = m[1, 0], m[1, 1], m[1, 2]
+    g_, h_, i_ = m[2, 0], m[2, 1], m[2, 2]
+    A = e_ * i_ - f_ * h_
+    Bc = f_ * g_ - d_ * i_
+    C = d_ * h_ - e_ * g_
+    det = a_ * A + b_ * Bc + c_ * C
+    # inverse = adj / det, adj rows as in error_models.inv3
+    inv[0, 0] = A / det
+    inv[0, 1] = (c_ * h_ - b_ * i_) / det
+    inv[0, 2] = (b_ * f_ - c_ * e_) / det
+    inv[1, 0] = Bc / det
+    inv[1, 1] = (a_ * i_ - c_ * g_) / det
+    inv[1, 2] = (c_ * d_ - a_ * f_) / det
+    inv[2, 0] = C / det
+    inv[2, 1] = (b_ * g_ - a_ * h_) / det
+    inv[2, 2] = (a_ * e_ - b_ * d_) / det
+    for q in range(3):
+        row = ko + 25 * q
+        for s in range(8):
+            for i in range(3):
+                K[row + 3 * s + i] = -(inv[q, i] * g[s, i])
+        K[row + 24] = -((inv[q, 0] * g[8, 0] + inv[q, 1] * g[8, 1]) + inv[q, 2] * g[8, 2])
+    return not (abs(det) > 1e-10 * scale)
+
+
+@njit(**_OPTS)
+def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+    ia, b0, nrec = _block_range(blk, nb, B)
+    m = np.empty((3, 3))
+    inv = np.empty((3, 3))
+    g = np.empty((9, 3))
+    for ib in range(b0, b0 + nrec):
+        to = ia * tA + ib * tB
+        ho = ia * hA + ib * hB
+        o = ia * B + ib
+        bad[o] = _jac_point(T[to], T[to + 1], T[to + 2], H[ho], H[ho + 1], H[ho + 2],
+                            Q, ia * qA + ib * qB, K, 75 * o, m, g, inv)
+
+
+@njit(**_OPTS)
+def _jac_run(blk0, blk1, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+    for blk in range(blk0, blk1):
+        _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad)
+
+
+def parameter_jacobian(points, theta, table):
+    """Batched closed-loop ``dT/de``: returns K (out + (3, 25)) and the singular mask (out)."""
+    out, A, B, st, (T, H, Q) = _prepare([(points, 1), (theta, 1), (table, 2)])
+    n = A * B
+    K = np.empty(n * 75)
+    bad = np.empty(n, dtype=np.bool_)
+    if n:
+        _run(_jac_run, n, A, B, (T, st[0][0], st[0][1], H, st[1][0], st[1][1], Q, st[2][0],
+                                 st[2][1], B, K, bad))
+    return K.reshape(out + (3, 25)), bad.reshape(out)
+
+
+@njit(inline="always", **_OPTS)
+def _model_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc,
+                 e_dr1, e_dr2, e_da, e_dc, e_dal, e_dth, e_re, e_rho, e_dd, model):
+    """One chain's share of the position error at the nominal inverse of (x, y, z).
+
+    model 1 (``paper``, eqs. 7-12 of the chain): returns (dx, dy, dz, 0, 0, code).
+    model 0 (``linear``): returns the row ``2 u_i`` of ``J_P``, ``r_i = sum_s g_s,i e_s,i`` and
+    ``|u_i|`` as (mx, my, mz, r_i, |u_i|, code); :func:`_model_solve` finishes."""
+    t1, t2, t3, code = _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, -1.0)
+    ok = code == 0
+    s1, c1 = sincos(t1 if ok else 0.0)
+    if model == 1:
+        s2, c2 = sincos(t2 if ok else 0.0)
+        s3, c3 = sincos(t3 if ok else 0.0)
+        lx = c2 * c3 * ca - s3 * sa
+        lz = -(c2 * c3 * sa + s3 * ca)
+        ax_ = kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca
+        az_ = kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa
+        dx = (ca * e_dr1 - ca * e_dr2 + c1 * ca * (e_da + e_re) + lx * (e_dc + e_rho)
+              + ax_ * e_dal - a * s1 * ca * e_dth)
+        dy = -s1 * (e_da + e_re) - s2 * c3 * (e_dc + e_rho) - a * c1 * e_dth
+        dz = (-sa * e_dr1 + sa * e_dr2 - c1 * sa * (e_da + e_re) + lz * (e_dc + e_rho)
+              + az_ * e_dal + a * s1 * sa * e_dth)
+        return dx, dy, dz, 0.0, 0.0, code
+    xl = a * c1 - kr
+    ux = x - xl * ca
+    uy = y - (-a * s1 - D)
+    uz = z - (-xl * sa)
+    radial = ux * ca - uz * sa
+    dxl = -a * s1
+    g_arm = -2.0 * (radial * c1 - uy * s1)
+    g_c = -2.0 * c
+    g_dal = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
+    g_dth = -2.0 * ((ux * (dxl * ca) + uy * (-a * c1)) + uz * (-dxl * sa))
+    ri = (-2.0 * radial * (e_dr1 - e_dr2) + g_arm * (e_da + e_re) + g_c * (e_dc + e_rho)
+          + g_dal * e_dal + g_dth * e_dth + 2.0 * uy * e_dd)
+    return 2.0 * ux, 2.0 * uy, 2.0 * uz, ri, math.sqrt(ux * ux + uy * uy + uz * uz), code
+
+
+@njit(inline="always", **_OPTS)
+def _model_solve(m00, m01, m02, r0, m10, m11, m12, r1, m20, m21, m22, r2, scale):
+    """``dT = -J_P^-1 r`` by the adjugate; returns (dx, dy, dz, singular)."""
+    A = m11 * m22 - m12 * m21
+    Bc = m12 * m20 - m10 * m22
+    C = m10 * m21 - m11 * m20
+    det = m00 * A + m01 * Bc + m02 * C
+    dx = -(A * r0 + (m02 * m21 - m01 * m22) * r1 + (m01 * m12 - m02 * m11) * r2) / det
+    dy = -(Bc * r0 + (m00 * m22 - m02 * m20) * r1 + (m02 * m10 - m00 * m12) * r2) / det
+    dz = -(C * r0 + (m01 * m20 - m00 * m21) * r1 + (m00 * m11 - m01 * m10) * r2) / det
+    return dx, dy, dz, not (abs(det) > 1e-10 * scale)
+
+
+@njit(**_OPTS)
+def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
+    ia, b0, m = _block_range(blk, nb, B)
+    o0 = ia * B + b0
+    qo = ia * qA + b0 * qB  # qB == 0: one nominal robot (model_error checks)
+    buf = np.empty((3 + 15, BLOCK))
+    fl = np.zeros(BLOCK, dtype=np.int64)
+    _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
+    X, Y, Z = buf[0], buf[1], buf[2]
+    e_dd = e[24]
+    for k in range(3):
+        ko = qo + k * NPAR
+        ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
+        dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
+        e1, e2, e3, e4 = e[k], e[3 + k], e[6 + k], e[9 + k]
+        e5, e6, e7, e8 = e[12 + k], e[15 + k], e[18 + k], e[21 + k]
+        V0, V1, V2 = buf[3 + 5 * k], buf[4 + 5 * k], buf[5 + 5 * k]
+        V3, V4 = buf[6 + 5 * k], buf[7 + 5 * k]
+        sh = 2 * k
+        if model == 1:
+            for i in range(m):  # vectorised
+                V0[i], V1[i], V2[i], _r, _s, code = _model_chain(
+                    X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc,
+                    e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 1)
+                fl[i] += code << sh
+        else:
+            for i in range(m):  # vectorised
+                V0[i], V1[i], V2[i], V3[i], V4[i], code = _model_chain(
+                    X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc,
+                    e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 0)
+                fl[i] += code << sh
+    for i in range(m):
+        if model == 1:
+            dx = buf[3, i] + buf[8, i] + buf[13, i]
+            dy = buf[4, i] + buf[9, i] + buf[14, i] - e_dd
+            dz = buf[5, i] + buf[10, i] + buf[15, i]
+            f = fl[i]
+        else:
+            dx, dy, dz, sing = _model_solve(
+                buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[8, i], buf[9, i], buf[10, i],
+                buf[11, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i],
+                8.0 * buf[7, i] * buf[12, i] * buf[17, i])
+            f = fl[i] + (64 if sing else 0)
+        o = o0 + i
+        ok = (f & 63) == 0
+        out[3 * o] = dx if ok else math.nan
+        out[3 * o + 1] = dy if ok else math.nan
+        out[3 * o + 2] = dz if ok else math.nan
+        flags[o] = f
+
+
+@njit(**_OPTS)
+def _model_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
+    for blk in range(blk0, blk1):
+        _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags)
+
+
+def model_error(points, table, errors, model):
+    """``dP`` of the ``'linear'`` or ``'paper'`` model at ``points`` for the nominal ``table``
+    and the 25 ``errors``: returns dP (out + (3,)) and flags (out, int: packed nominal-inverse
+    reason codes, +64 if parallel-singular); dP is NaN where the point is unreachable."""
+    if np.shape(table) != (3, NPAR):
+        raise ValueError(f"model_error: expected one robot's table (3, {NPAR}), got {np.shape(table)}")
+    out, A, B, st, (P, Q) = _prepare([(points, 1), (table, 2)])
+    n = A * B
+    dP = np.empty(n * 3)
+    flags = np.empty(n, dtype=np.int64)
+    e = np.ascontiguousarray(errors, dtype=np.float64)
+    if n:
+        _run(_model_run, n, A, B, (P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, e,
+                                   {"linear": 0, "paper": 1}[model], dP, flags))
+    return dP.reshape(out + (3,)), flags.reshape(out)
+
+
+# ---------------------------------------------------------------------------- compensation
+#: Status codes of the compensation kernels.
+COMPENSATION_STATUS = {
+    0: "converged",
+    1: "the (biased) target is unreachable for the nominal inverse",
+    2: "the actual robot cannot assume the commanded pose (no forward solution)",
+    3: "not converged within max_iter iterations",
+}
+
+
+@njit(inline="always", **_OPTS)
+def _comp_chain(cx, cy, cz, ca, sa, kr, a, c, D, aa, cc, pca, psa, pkr, pa, pD, cd, sd, sign):
+    """Nominal inverse of one chain at the biased target ``c``, then the actual robot's sphere
+    centre for that command: (cos, sin of the nominal arm angle, centre x, y, z, code). The
+    commanded angle itself is not formed: the actual arm angle is the nominal one turned by
+    ``d = dtheta_actual - dtheta_nominal`` (``cd, sd = cos d, sin d``)."""
+    C, S, _k0, _ty, _s3, code = _inv_core(cx, cy, cz, ca, sa, kr, a, c, D, aa, cc, sign)
+    sx, sy, sz = _elbow_cs(C * cd - S * sd, S * cd + C * sd, pca, psa, pkr, pa, pD)
+    return C, S, sx, sy, sz, code
+
+
+@njit(inline="always", **_OPTS)
+def _comp_chain_q(cx, cy, cz, Qn, n, Qa, o, sign):
+    d = Qa[o + 5] - Qn[n + 5]
+    return _comp_chain(cx, cy, cz, Qn[n], Qn[n + 1], Qn[n + 2], Qn[n + 3], Qn[n + 4], Qn[n + 6],
+                       Qn[n + 7], Qn[n + 8], Qa[o], Qa[o + 1], Qa[o + 2], Qa[o + 3], Qa[o + 6],
+                       math.cos(d), math.sin(d), sign)
+
+
+@njit(**_OPTS)
+def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
+    """Iterative exact compensation of one point (the paper's scheme, exact predictor).
+
+    Command the nominal inverse of the biased target ``c`` (first ``c = P``), drive the actual
+    robot (exact forward), move ``c`` by minus the residual ``forward - P``; stop when
+    ``|residual| < tol`` mm. Writes the final commanded angles into ``th (3,)``, the first
+    (nominal) ones into ``thn (3,)`` and into ``vv (9,)`` the final biased target, the first
+    residual (the error before compensation) and the last one (vectors, mm). Returns (status,
+    evaluations, |error_before|, |residual|). The arithmetic is that of the vectorised path of :func:`_comp_block`, operation for
+    operation, so both give the same bits."""
+    cx = x
+    cy = y
+    cz = z
+    before = math.nan
+    resid = math.nan
+    status = 3
+    it = 0
+    nan = math.nan
+    n1 = qn + NPAR
+    n2 = qn + 2 * NPAR
+    a1 = qa + NPAR
+    a2 = qa + 2 * NPAR
+    C1 = S1 = C2 = S2 = C3 = S3 = nan
+    N1 = M1 = N2 = M2 = N3 = M3 = nan
+    for k in range(9):
+        vv[k] = nan
+    for _ in range(max_iter):
+        it += 1
+        c1, s1, s1x, s1y, s1z, k1 = _comp_chain_q(cx, cy, cz, Qn, qn, Qa, qa, sign)
+        c2, s2, s2x, s2y, s2z, k2 = _comp_chain_q(cx, cy, cz, Qn, n1, Qa, a1, sign)
+        c3, s3, s3x, s3y, s3z, k3 = _comp_chain_q(cx, cy, cz, Qn, n2, Qa, a2, sign)
+        if (k1 | k2 | k3) != 0:
+            status = 1
+            break
+        px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                  Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8])
+        if kf != 0:
+            status = 2
+            break
+        C1, S1, C2, S2, C3, S3 = c1, s1, c2, s2, c3, s3
+        rx = px - x
+        ry = py - y
+        rz = pz - z
+        resid = math.sqrt(rx * rx + ry * ry + rz * rz)
+        vv[0] = cx
+        vv[1] = cy
+        vv[2] = cz
+        vv[6] = rx
+        vv[7] = ry
+        vv[8] = rz
+        if it == 1:
+            before = resid
+            N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
+            vv[3] = rx
+            vv[4] = ry
+            vv[5] = rz
+        if resid < tol:
+            status = 0
+            break
+        cx -= rx
+        cy -= ry
+        cz -= rz
+    failed = status == 1 or status == 2
+    th[0] = nan if failed else atan2(S1, C1) - Qn[qn + 5]
+    th[1] = nan if failed else atan2(S2, C2) - Qn[n1 + 5]
+    th[2] = nan if failed else atan2(S3, C3) - Qn[n2 + 5]
+    nominal_ok = it > 1 or not failed
+    thn[0] = atan2(M1, N1) - Qn[qn + 5] if nominal_ok else nan
+    thn[1] = atan2(M2, N2) - Qn[n1 + 5] if nominal_ok else nan
+    thn[2] = atan2(M3, N3) - Qn[n2 + 5] if nominal_ok else nan
+    return status, it, before, resid
+
+
+@njit(**_OPTS)
+def compensate_point(x, y, z, Qn, Qa, sign, tol, max_iter, out):
+    """One point, ``out (15,)``: commanded angles ``[0:3]``, nominal ones ``[3:6]``, final
+    biased target ``[6:9]``, error before ``[9:12]`` and residual ``[12:15]`` (mm); returns
+    (status, evaluations, |error_before| mm, |residual| mm), see :data:`COMPENSATION_STATUS`."""
+    return _compensate(x, y, z, Qn, 0, Qa, 0, sign, tol, max_iter, out[0:3], out[3:6],
+                       out[6:15])
+
+
+@njit(**_OPTS)
+def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+                th, thn, vec, before, resid, iters, status):
+    ia, b0, m = _block_range(blk, nb, B)
+    o0 = ia * B + b0
+    if nB != 0 or aB != 0:  # robots change along the block: scalar path, point by point
+        for i in range(m):
+            po = ia * pA + (b0 + i) * pB
+            o = o0 + i
+            st, it, be, re = _compensate(P[po], P[po + 1], P[po + 2], Qn, ia * nA + (b0 + i) * nB,
+                                         Qa, ia * aA + (b0 + i) * aB, sign, tol, max_iter,
+                                         th[3 * o: 3 * o + 3], thn[3 * o: 3 * o + 3],
+                                         vec[9 * o: 9 * o + 9])
+            status[o] = st
+            iters[o] = it
+            before[o] = be
+            resid[o] = re
+        return
+    # Vectorised: every sweep applies the iteration of _compensate to all still-active points
+    # of the block (masked by selects) until none is active.
+    buf = np.empty((29, BLOCK))
+    _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
+    X, Y, Z = buf[0], buf[1], buf[2]
+    CX, CY, CZ = buf[3], buf[4], buf[5]
+    TC1, TS1, TC2, TS2, TC3, TS3 = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
+    NC1, NS1, NC2, NS2, NC3, NS3 = buf[12], buf[13], buf[14], buf[15], buf[16], buf[17]
+    BE, RE = buf[18], buf[19]
+    QX, QY, QZ = buf[20], buf[21], buf[22]  # biased target of the last valid evaluation
+    BX, BY, BZ, RX, RY, RZ = buf[23], buf[24], buf[25], buf[26], buf[27], buf[28]
+    IT = np.zeros(BLOCK, dtype=np.int64)
+    ST = np.full(BLOCK, 3, dtype=np.int8)
+    ACT = np.ones(BLOCK, dtype=np.int8)
+    nan = math.nan
+    for i in range(m):
+        CX[i] = X[i]
+        CY[i] = Y[i]
+        CZ[i] = Z[i]
+        BE[i] = nan
+        RE[i] = nan
+        QX[i] = nan
+        QY[i] = nan
+        QZ[i] = nan
+        BX[i] = nan
+        BY[i] = nan
+        BZ[i] = nan
+        RX[i] = nan
+        RY[i] = nan
+        RZ[i] = nan
+    n0 = ia * nA + b0 * nB
+    n1 = n0 + NPAR
+    n2 = n0 + 2 * NPAR
+    q0 = ia * aA + b0 * aB
+    q1 = q0 + NPAR
+    q2 = q0 + 2 * NPAR
+    # nominal chains (inverse) and actual chains (forward), hoisted
+    nca1, nsa1, nkr1, na1, nc1, nD1, naa1, ncc1 = (Qn[n0], Qn[n0 + 1], Qn[n0 + 2], Qn[n0 + 3],
+                                                   Qn[n0 + 4], Qn[n0 + 6], Qn[n0 + 7], Qn[n0 + 8])
+    nca2, nsa2, nkr2, na2, nc2, nD2, naa2, ncc2 = (Qn[n1], Qn[n1 + 1], Qn[n1 + 2], Qn[n1 + 3],
+                                                   Qn[n1 + 4], Qn[n1 + 6], Qn[n1 + 7], Qn[n1 + 8])
+    nca3, nsa3, nkr3, na3, nc3, nD3, naa3, ncc3 = (Qn[n2], Qn[n2 + 1], Qn[n2 + 2], Qn[n2 + 3],
+                                                   Qn[n2 + 4], Qn[n2 + 6], Qn[n2 + 7], Qn[n2 + 8])
+    ca1, sa1, kr1, a1, D1, c1s = Qa[q0], Qa[q0 + 1], Qa[q0 + 2], Qa[q0 + 3], Qa[q0 + 6], Qa[q0 + 8]
+    ca2, sa2, kr2, a2, D2, c2s = Qa[q1], Qa[q1 + 1], Qa[q1 + 2], Qa[q1 + 3], Qa[q1 + 6], Qa[q1 + 8]
+    ca3, sa3, kr3, a3, D3, c3s = Qa[q2], Qa[q2 + 1], Qa[q2 + 2], Qa[q2 + 3], Qa[q2 + 6], Qa[q2 + 8]
+    d1 = Qa[q0 + 5] - Qn[n0 + 5]
+    d2 = Qa[q1 + 5] - Qn[n1 + 5]
+    d3 = Qa[q2 + 5] - Qn[n2 + 5]
+    cd1, sd1, cd2, sd2 = math.cos(d1), math.sin(d1), math.cos(d2), math.sin(d2)
+    cd3, sd3 = math.cos(d3), math.sin(d3)
+    for it in range(1, max_iter + 1):
+        nact = 0
+        for i in range(m):  # vectorised
+            act = ACT[i] != 0
+            cx = CX[i]
+            cy = CY[i]
+            cz = CZ[i]
+            C1, S1, s1x, s1y, s1z, k1 = _comp_chain(cx, cy, cz, nca1, nsa1, nkr1, na1, nc1, nD1,
+                                                    naa1, ncc1, ca1, sa1, kr1, a1, D1, cd1, sd1,
+                                                    sign)
+            C2, S2, s2x, s2y, s2z, k2 = _comp_chain(cx, cy, cz, nca2, nsa2, nkr2, na2, nc2, nD2,
+                                                    naa2, ncc2, ca2, sa2, kr2, a2, D2, cd2, sd2,
+                                                    sign)
+            C3, S3, s3x, s3y, s3z, k3 = _comp_chain(cx, cy, cz, nca3, nsa3, nkr3, na3, nc3, nD3,
+                                                    naa3, ncc3, ca3, sa3, kr3, a3, D3, cd3, sd3,
+                                                    sign)
+            px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                      c1s, c2s, c3s)
+            rx = px - X[i]
+            ry = py - Y[i]
+            rz = pz - Z[i]
+            r = math.sqrt(rx * rx + ry * ry + rz * rz)
+            bad_inv = (k1 | k2 | k3) != 0
+            bad_fwd = kf != 0
+            valid = act and not bad_inv and not bad_fwd
+            first = valid and it == 1
+            st = 1 if bad_inv else (2 if bad_fwd else (0 if r < tol else 3))
+            still = act and st == 3
+            TC1[i] = C1 if valid else TC1[i]
+            TS1[i] = S1 if valid else TS1[i]
+            TC2[i] = C2 if valid else TC2[i]
+            TS2[i] = S2 if valid else TS2[i]
+            TC3[i] = C3 if valid else TC3[i]
+            TS3[i] = S3 if valid else TS3[i]
+            NC1[i] = C1 if first else NC1[i]
+            NS1[i] = S1 if first else NS1[i]
+            NC2[i] = C2 if first else NC2[i]
+            NS2[i] = S2 if first else NS2[i]
+            NC3[i] = C3 if first else NC3[i]
+            NS3[i] = S3 if first else NS3[i]
+            BE[i] = r if first else BE[i]
+            RE[i] = r if valid else RE[i]
+            QX[i] = cx if valid else QX[i]
+            QY[i] = cy if valid else QY[i]
+            QZ[i] = cz if valid else QZ[i]
+            BX[i] = rx if first else BX[i]
+            BY[i] = ry if first else BY[i]
+            BZ[i] = rz if first else BZ[i]
+            RX[i] = rx if valid else RX[i]
+            RY[i] = ry if valid else RY[i]
+            RZ[i] = rz if valid else RZ[i]
+            IT[i] = it if act else IT[i]
+            ST[i] = st if act else ST[i]
+            CX[i] = (cx - rx) if still else cx
+            CY[i] = (cy - ry) if still else cy
+            CZ[i] = (cz - rz) if still else cz
+            ACT[i] = 1 if still else 0
+            nact += 1 if still else 0
+        if nact == 0:
+            break
+    dn1, dn2, dn3 = Qn[n0 + 5], Qn[n1 + 5], Qn[n2 + 5]
+    for i in range(m):
+        o = o0 + i
+        failed = ST[i] == 1 or ST[i] == 2
+        nominal_ok = IT[i] > 1 or not failed
+        th[3 * o] = nan if failed else atan2(TS1[i], TC1[i]) - dn1
+        th[3 * o + 1] = nan if failed else atan2(TS2[i], TC2[i]) - dn2
+        th[3 * o + 2] = nan if failed else atan2(TS3[i], TC3[i]) - dn3
+        thn[3 * o] = atan2(NS1[i], NC1[i]) - dn1 if nominal_ok else nan
+        thn[3 * o + 1] = atan2(NS2[i], NC2[i]) - dn2 if nominal_ok else nan
+        thn[3 * o + 2] = atan2(NS3[i], NC3[i]) - dn3 if nominal_ok else nan
+        v = 9 * o
+        vec[v] = QX[i]
+        vec[v + 1] = QY[i]
+        vec[v + 2] = QZ[i]
+        vec[v + 3] = BX[i]
+        vec[v + 4] = BY[i]
+        vec[v + 5] = BZ[i]
+        vec[v + 6] = RX[i]
+        vec[v + 7] = RY[i]
+        vec[v + 8] = RZ[i]
+        before[o] = BE[i]
+        resid[o] = RE[i]
+        iters[o] = IT[i]
+        status[o] = ST[i]
+
+
+@njit(**_OPTS)
+def _comp_run(blk0, blk1, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+              th, thn, vec, before, resid, iters, status):
+    for blk in range(blk0, blk1):
+        _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_iter,
+                    th, thn, vec, before, resid, iters, status)
+
+
+def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=50, sign=-1.0):
+    """Batched iterative exact compensation (the scheme of :func:`_compensate`).
+
+    Parameters
+    ----------
+    points : (..., 3) mm
+    nominal_table, actual_table : (..., 3, NPAR)
+        Parameter tables (:func:`deltacomp.kinematics.param_table`) of the nominal robot (whose
+        inverse is commanded) and of the actual robot (the predictor); all three broadcast.
+    tol : float, mm
+        Stop when ``|residual| < tol``.
+    max_iter : int
+        Maximum number of evaluations (nominal inverse + actual forward) per point.
+    sign : float
+        -1 for the elbow-outward branch (the paper's), +1 for inward.
+
+    Returns
+    -------
+    dict of arrays, ``out`` the broadcast batch shape:
+        ``theta``, ``theta_nominal`` (out + (3,), rad): final command (NaN for status 1, 2) and
+        the nominal inverse of the point (NaN if that failed); ``target`` (out + (3,), mm): the
+        biased target whose nominal inverse is ``theta``; ``error_before``, ``residual``
+        (out + (3,), mm): actual forward minus point at the first and at the last successful
+        evaluation, and their lengths ``error_before_mm``, ``residual_mm`` (out);
+        ``iterations`` (out, int64): evaluations made, so ``iterations - 1`` bias updates;
+        ``status`` (out, int8): :data:`COMPENSATION_STATUS` (1 on the first evaluation means
+        the point itself is outside the nominal workspace).
+    """
+    out, A, B, st, (P, Qn, Qa) = _prepare([(points, 1), (nominal_table, 2), (actual_table, 2)])
+    n = A * B
+    th = np.empty(n * 3)
+    thn = np.empty(n * 3)
+    vec = np.empty(n * 9)
+    before = np.empty(n)
+    resid = np.empty(n)
+    iters = np.empty(n, dtype=np.int64)
+    status = np.empty(n, dtype=np.int8)
+    if n:
+        _run(_comp_run, n, A, B, (P, st[0][0], st[0][1], Qn, st[1][0], st[1][1], Qa, st[2][0],
+                                  st[2][1], B, float(sign), float(tol), int(max_iter), th, thn,
+                                  vec, before, resid, iters, status))
+    v = vec.reshape(out + (3, 3))
+    return dict(theta=th.reshape(out + (3,)), theta_nominal=thn.reshape(out + (3,)),
+                target=v[..., 0, :], error_before=v[..., 1, :], residual=v[..., 2, :],
+                error_before_mm=before.reshape(out), residual_mm=resid.reshape(out),
+                iterations=iters.reshape(out), status=status.reshape(out))
+
+
+# ---------------------------------------------------------------------------- paper coefficients
+@njit(**_OPTS)
+def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
+    """Eqs. (7), (9), (10), (12) per chain at the nominal pose (theta, theta2, theta3) into
+    ``K (..., 3, 25)``: the same entries as ``error_models._paper_coefficients``."""
+    ia, b0, nrec = _block_range(blk, nb, B)
+    for ib in range(b0, b0 + nrec):
+        o = ia * B + ib
+        ko = 75 * o
+        for i in range(3):
+            q = ia * qA + ib * qB + i * NPAR
+            ca = Q[q]
+            sa = Q[q + 1]
+            kr = Q[q + 2]
+            a = Q[q + 3]
+            c = Q[q + 4]
+            s1, c1 = sincos(T1[ia * aA + ib * aB + i])
+            s2, c2 = sincos(T2[ia * bA + ib * bB + i])
+            s3, c3 = sincos(T3[ia * cA + ib * cB + i])
+            cols = (
+                (ca, 0.0, -sa),  # dr1
+                (-ca, 0.0, sa),  # dr2
+                (c1 * ca, -s1, -c1 * sa),  # da
+                (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),  # dc
+                (kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca, 0.0,
+                 kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa),  # dalpha
+                (-a * s1 * ca, -a * c1, a * s1 * sa),  # dtheta
+            )
+            for s in range(6):
+                col = cols[s]
+                for r in range(3):
+                    K[ko + 25 * r + 3 * s + i] = col[r]
+            for r in range(3):  # Re acts as da (eq. 9), rho as dc (eq. 12)
+                K[ko + 25 * r + 18 + i] = K[ko + 25 * r + 6 + i]
+                K[ko + 25 * r + 21 + i] = K[ko + 25 * r + 9 + i]
+        K[ko + 24] = 0.0
+        K[ko + 49] = -1.0
+        K[ko + 74] = 0.0
+
+
+@njit(**_OPTS)
+def _paper_run(blk0, blk1, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
+    for blk in range(blk0, blk1):
+        _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K)
+
+
+def paper_coefficients(theta, theta2, theta3, table):
+    """The paper's transfer coefficients ``(..., 3, 25)`` at the nominal inverse solution
+    (``theta``, passive ``theta2``, ``theta3``, each (..., 3) rad) of the nominal ``table``."""
+    out, A, B, st, (T1, T2, T3, Q) = _prepare([(theta, 1), (theta2, 1), (theta3, 1), (table, 2)])
+    n = A * B
+    K = np.empty(n * 75)
+    if n:
+        _run(_paper_run, n, A, B, (T1, st[0][0], st[0][1], T2, st[1][0], st[1][1], T3, st[2][0],
+                                   st[2][1], Q, st[3][0], st[3][1], B, K))
+    return K.reshape(out + (3, 25))
