@@ -476,6 +476,15 @@ def test_compensation_kernel_failures(table2):
     assert res["status"].tolist() == [0, 1, 0]
     assert np.isnan(res["theta"][1]).all() and np.isnan(res["theta_nominal"][1]).all()
     assert np.isnan(res["target"][1]).all() and res["iterations"].tolist() == [res["iterations"][0], 1, res["iterations"][2]]
+    # the actual robot (driven arms 150 mm) cannot assume the nominal command: status 2 on the
+    # first evaluation, the nominal command is still reported
+    short = dc.DeltaRobot.paper().with_errors(dc.ErrorParams(dc=-250.0))
+    p = np.array([[0.0, -346.4, 0.0]])
+    res = _fast.compensate_exact(p, kin.param_table(short.chains(nominal=True)),
+                                 kin.param_table(short.chains()))
+    assert res["status"].tolist() == [2] and res["iterations"].tolist() == [1]
+    assert np.isnan(res["theta"]).all()
+    assert np.array_equal(res["theta_nominal"], short.nominal().inverse(p))
     res = _fast.compensate_exact(pts[[0]], qn, qa, tol=1e-9, max_iter=2)
     assert res["status"].tolist() == [3] and res["iterations"].tolist() == [2]
     assert np.isfinite(res["theta"]).all() and res["residual_mm"][0] > 1e-9

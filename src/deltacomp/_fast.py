@@ -907,6 +907,8 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
         if (k1 | k2 | k3) != 0:
             status = 1
             break
+        if it == 1:
+            N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
         px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
                                   Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8])
         if kf != 0:
@@ -925,7 +927,6 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
         vv[8] = rz
         if it == 1:
             before = resid
-            N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
             vv[3] = rx
             vv[4] = ry
             vv[5] = rz
@@ -939,7 +940,7 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
     th[0] = nan if failed else atan2(S1, C1) - Qn[qn + 5]
     th[1] = nan if failed else atan2(S2, C2) - Qn[n1 + 5]
     th[2] = nan if failed else atan2(S3, C3) - Qn[n2 + 5]
-    nominal_ok = it > 1 or not failed
+    nominal_ok = it > 1 or status != 1
     thn[0] = atan2(M1, N1) - Qn[qn + 5] if nominal_ok else nan
     thn[1] = atan2(M2, N2) - Qn[n1 + 5] if nominal_ok else nan
     thn[2] = atan2(M3, N3) - Qn[n2 + 5] if nominal_ok else nan
@@ -1050,6 +1051,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             bad_fwd = kf != 0
             valid = act and not bad_inv and not bad_fwd
             first = valid and it == 1
+            first_inv = act and not bad_inv and it == 1
             st = 1 if bad_inv else (2 if bad_fwd else (0 if r < tol else 3))
             still = act and st == 3
             TC1[i] = C1 if valid else TC1[i]
@@ -1058,12 +1060,12 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             TS2[i] = S2 if valid else TS2[i]
             TC3[i] = C3 if valid else TC3[i]
             TS3[i] = S3 if valid else TS3[i]
-            NC1[i] = C1 if first else NC1[i]
-            NS1[i] = S1 if first else NS1[i]
-            NC2[i] = C2 if first else NC2[i]
-            NS2[i] = S2 if first else NS2[i]
-            NC3[i] = C3 if first else NC3[i]
-            NS3[i] = S3 if first else NS3[i]
+            NC1[i] = C1 if first_inv else NC1[i]
+            NS1[i] = S1 if first_inv else NS1[i]
+            NC2[i] = C2 if first_inv else NC2[i]
+            NS2[i] = S2 if first_inv else NS2[i]
+            NC3[i] = C3 if first_inv else NC3[i]
+            NS3[i] = S3 if first_inv else NS3[i]
             BE[i] = r if first else BE[i]
             RE[i] = r if valid else RE[i]
             QX[i] = cx if valid else QX[i]
@@ -1088,7 +1090,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
     for i in range(m):
         o = o0 + i
         failed = ST[i] == 1 or ST[i] == 2
-        nominal_ok = IT[i] > 1 or not failed
+        nominal_ok = IT[i] > 1 or ST[i] != 1
         th[3 * o] = nan if failed else atan2(TS1[i], TC1[i]) - dn1
         th[3 * o + 1] = nan if failed else atan2(TS2[i], TC2[i]) - dn2
         th[3 * o + 2] = nan if failed else atan2(TS3[i], TC3[i]) - dn3
@@ -1139,7 +1141,7 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
     -------
     dict of arrays, ``out`` the broadcast batch shape:
         ``theta``, ``theta_nominal`` (out + (3,), rad): final command (NaN for status 1, 2) and
-        the nominal inverse of the point (NaN if that failed); ``target`` (out + (3,), mm): the
+        the nominal inverse of the point (NaN only if that failed); ``target`` (out + (3,), mm): the
         biased target whose nominal inverse is ``theta``; ``error_before``, ``residual``
         (out + (3,), mm): actual forward minus point at the first and at the last successful
         evaluation, and their lengths ``error_before_mm``, ``residual_mm`` (out);
