@@ -171,7 +171,10 @@ def test_custom_predictor_and_its_failures(table2, trajectory):
 
     a = compensate(table2, trajectory, exact)
     b = compensate(table2, trajectory, "exact")
-    assert a.predictor == "exact" and np.array_equal(a.theta, b.theta)
+    # the named predictor runs in the compiled kernel (when numba is there): same scheme, same
+    # iterations, angles equal to rounding
+    assert a.predictor == "exact" and np.allclose(a.theta, b.theta, rtol=0, atol=1e-13)
+    assert np.array_equal(a.iterations, b.iterations) and np.array_equal(a.reason, b.reason)
 
     def wild(q):  # pushes every target 1 m away
         return np.full_like(q, -1000.0)
@@ -314,3 +317,38 @@ def test_fourier_terms():
                               "cos(2pi*2*t/1.5)"]
     A = b.design([0.375])
     assert np.allclose(A, [[1.0, 1.0, 0.0, 0.0, -1.0]], atol=1e-12)
+
+
+def test_compiled_exact_path_matches_numpy_loop():
+    """compensate(..., 'exact') runs in the compiled kernel when numba is there; it must give
+    the NumPy loop's result: iterations, reasons, NaN pattern, angles to rounding."""
+    from deltacomp import kinematics
+
+    if kinematics.backend() != "numba":
+        pytest.skip("numba backend not in use")
+    rng = np.random.default_rng(11)
+    robot = dc.DeltaRobot.paper().with_errors(dc.ErrorParams.from_vector(rng.uniform(-0.02, 0.02, 25)))
+    pts = np.concatenate([
+        dc.paper_trajectory(dc.paper_times()),
+        [[0.0, -2000.0, 0.0]],                       # outside the workspace: reason 2
+        [[0.0, -599.9, 0.0], [0.0, -350.0, 0.0]],    # near the boundary
+    ])
+    fast = compensate(robot, pts, "exact", on_failure="report", max_iter=20)
+    kinematics.set_backend("numpy")
+    try:
+        ref = compensate(robot, pts, "exact", on_failure="report", max_iter=20)
+    finally:
+        kinematics.set_backend(None)
+    assert np.array_equal(fast.reason, ref.reason)
+    assert np.array_equal(fast.iterations, ref.iterations)
+    for f in ("theta", "theta_nominal", "target", "error_before", "residual"):
+        a, b = getattr(fast, f), getattr(ref, f)
+        assert np.array_equal(np.isnan(a), np.isnan(b)), f
+        assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), f
+    # one point of shape (3,) takes the scalar kernel: same answers, scalar shapes
+    for k in (0, 31):
+        one = compensate(robot, pts[k], "exact", on_failure="report", max_iter=20)
+        assert one.theta.shape == (3,) and one.iterations.shape == ()
+        assert int(one.reason) == int(fast.reason[k]) and int(one.iterations) == int(fast.iterations[k])
+        assert np.allclose(one.theta, fast.theta[k], rtol=0, atol=1e-12, equal_nan=True)
+        assert np.allclose(one.residual, fast.residual[k], rtol=0, atol=1e-9, equal_nan=True)

@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from .error_models import MODELS, position_error
 from .exceptions import ConvergenceError, DeltaCompError, SingularPoseError, UnreachableError
 from .geometry import DeltaRobot
+from .kinematics import _fast as _kinematics_fast
 from .kinematics import as_batch3, solve_inverse
 
 __all__ = [
@@ -280,6 +281,11 @@ def compensate(
         raise DeltaCompError(f"predictor: expected a name or a callable, got {predictor!r}")
 
     P = as_batch3(points, "points")
+    if name == "exact" and isinstance(predictor, str) and _fast_kernels() is not None:
+        res = _exact_compiled(robot, P, tol, max_iter)
+        if on_failure == "raise":
+            res.raise_if_failed()
+        return res
     shape = P.shape[:-1]
     Pf = P.reshape(-1, 3)
     n = Pf.shape[0]
@@ -352,6 +358,67 @@ def compensate(
     if on_failure == "raise":
         res.raise_if_failed()
     return res
+
+
+def _exact_compiled(robot: DeltaRobot, P, tol: float, max_iter: int) -> CompensationResult:
+    """The ``'exact'`` scheme of :func:`compensate` in the compiled kernels
+    (``deltacomp._fast.compensate_exact``, and ``compensate_point`` for one point): the same
+    iteration without the NumPy round trips, its status codes mapped onto
+    :data:`COMPENSATION_REASONS` (``tests/test_compensation.py`` checks it against the loop).
+
+    The kernels count evaluations (nominal inverse + actual forward), the scheme counts bias
+    updates, hence ``max_iter + 1`` and ``iterations - 1``.
+    """
+    fast = _fast_kernels()
+    Qn, Qa = robot._nominal_kernel_table, robot._kernel_table
+    shape = P.shape[:-1]
+    if shape == ():
+        buf = np.empty(15)
+        st, ev, _, _ = fast.compensate_point(float(P[0]), float(P[1]), float(P[2]), Qn, Qa, -1.0,
+                                             float(tol), int(max_iter) + 1, buf)
+        status, evals = np.array([st], dtype=np.int8), np.array([ev], dtype=np.int64)
+        theta, theta_nom, target = buf[0:3][None], buf[3:6][None], buf[6:9][None]
+        before, resid = buf[9:12][None], buf[12:15][None]
+    else:
+        out = fast.compensate_exact(P.reshape(-1, 3), Qn.reshape(3, -1), Qa.reshape(3, -1),
+                                    tol=tol, max_iter=max_iter + 1)
+        status, evals = out["status"].reshape(-1), out["iterations"].reshape(-1)
+        theta, theta_nom = out["theta"].reshape(-1, 3), out["theta_nominal"].reshape(-1, 3)
+        target = out["target"].reshape(-1, 3)
+        before, resid = out["error_before"].reshape(-1, 3), out["residual"].reshape(-1, 3)
+    if not status.any():  # everything converged: nothing to mask (the common, fast case)
+        iters = evals - 1
+        return CompensationResult(
+            points=P, theta=theta.reshape(shape + (3,)), theta_nominal=theta_nom.reshape(shape + (3,)),
+            target=target.reshape(shape + (3,)), error_before=before.reshape(shape + (3,)),
+            residual=resid.reshape(shape + (3,)), iterations=iters.reshape(shape),
+            converged=np.ones(shape, dtype=bool), reason=status.reshape(shape),
+            predictor="exact", tol=tol,
+        )
+    reason = np.zeros(status.shape, dtype=np.int8)
+    reason[status == 3] = 1
+    reason[(status == 1) & (evals <= 1)] = 2
+    reason[(status == 1) & (evals > 1)] = 3
+    reason[status == 2] = 4
+    failed = ((reason >= 2) & (reason <= 4))[:, None]
+    nan = np.nan
+    return CompensationResult(
+        points=P,
+        theta=np.where(failed, nan, theta).reshape(shape + (3,)),
+        theta_nominal=theta_nom.reshape(shape + (3,)),
+        target=np.where(failed, nan, target).reshape(shape + (3,)),
+        error_before=np.where(reason[:, None] == 2, nan, before).reshape(shape + (3,)),
+        residual=np.where(failed, nan, resid).reshape(shape + (3,)),
+        iterations=np.where(reason == 2, 0, np.maximum(evals - 1, 0)).reshape(shape),
+        converged=(reason == 0).reshape(shape),
+        reason=reason.reshape(shape),
+        predictor="exact",
+        tol=tol,
+    )
+
+
+def _fast_kernels():
+    return _kinematics_fast()
 
 
 # --------------------------------------------------------------------------- curve fits

@@ -266,8 +266,12 @@ class DeltaRobot:
         return cls(errors=ErrorParams.uniform(0.02))
 
     def nominal(self) -> "DeltaRobot":
-        """The same robot without errors."""
-        return replace(self, errors=ErrorParams())
+        """The same robot without errors (one cached instance per robot)."""
+        return self._nominal_robot
+
+    @cached_property
+    def _nominal_robot(self) -> "DeltaRobot":
+        return self if self.errors.is_zero() else replace(self, errors=ErrorParams())
 
     def with_errors(self, errors: ErrorParams | None = None, **sources: Any) -> "DeltaRobot":
         """A copy with other errors: a whole :class:`ErrorParams`, or some sources replaced."""
