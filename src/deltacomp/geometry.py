@@ -25,7 +25,6 @@ Units inside the library are millimetres and radians; the TOML file spells units
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -454,22 +453,17 @@ class DeltaRobot:
 
     @classmethod
     def from_toml_string(cls, text: str, *, source: str = "<string>") -> "DeltaRobot":
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
-        return cls.from_dict(data, source=source)
+        from .io import parse_toml
+
+        return cls.from_dict(parse_toml(text, source), source=source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "DeltaRobot":
         """Read a robot file; a missing or invalid file raises :class:`RobotFileError`."""
+        from .io import read_toml_text
+
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise RobotFileError(f"{p}: robot file not found") from None
-        except OSError as exc:
-            raise RobotFileError(f"{p}: cannot read robot file: {exc.strerror}") from None
+        text = read_toml_text(p, "robot")
         return cls.from_toml_string(text, source=str(p))
 
 

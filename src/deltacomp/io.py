@@ -22,7 +22,15 @@ from numpy.typing import NDArray
 
 from .exceptions import InputFileError
 
-__all__ = ["CsvTable", "read_csv", "write_csv", "atomic_write_text", "format_number"]
+__all__ = [
+    "CsvTable",
+    "read_csv",
+    "write_csv",
+    "atomic_write_text",
+    "format_number",
+    "parse_toml",
+    "read_toml_text",
+]
 
 
 @dataclass(frozen=True)
@@ -137,6 +145,36 @@ def read_csv(path: str | Path, *, required: Sequence[str] = (), min_rows: int = 
     if len(rows) < min_rows:
         raise InputFileError(f"{source}: no data rows (need at least {min_rows})")
     return table
+
+
+def parse_toml(text: str, source: str) -> dict:
+    """Parse TOML text; invalid TOML raises :class:`RobotFileError` naming ``source``."""
+    import tomllib
+
+    from .exceptions import RobotFileError
+
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
+
+
+def read_toml_text(path: str | Path, kind: str) -> str:
+    """The text of a TOML file of ``kind`` ('robot', 'tolerance'); a missing or unreadable file
+    raises :class:`RobotFileError` naming it."""
+    from .exceptions import RobotFileError
+
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RobotFileError(f"{p}: {kind} file not found") from None
+    except IsADirectoryError:
+        raise RobotFileError(f"{p}: is a directory, not a {kind} file") from None
+    except UnicodeDecodeError:
+        raise RobotFileError(f"{p}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise RobotFileError(f"{p}: cannot read {kind} file: {exc.strerror}") from None
 
 
 def format_number(v: float) -> str:

@@ -100,7 +100,6 @@ from __future__ import annotations
 import math
 import os
 import time
-import tomllib
 from collections import deque
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -573,24 +572,17 @@ class Tolerances:
 
     @classmethod
     def from_toml_string(cls, text: str, *, source: str = "<string>") -> "Tolerances":
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise RobotFileError(f"{source}: not valid TOML: {exc}") from None
-        return cls.from_dict(data, source=source)
+        from .io import parse_toml
+
+        return cls.from_dict(parse_toml(text, source), source=source)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "Tolerances":
         """Read a tolerance file; a missing or invalid file raises :class:`RobotFileError`."""
+        from .io import read_toml_text
+
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise RobotFileError(f"{p}: tolerance file not found") from None
-        except IsADirectoryError:
-            raise RobotFileError(f"{p}: is a directory, not a tolerance file") from None
-        except OSError as exc:
-            raise RobotFileError(f"{p}: cannot read tolerance file: {exc.strerror}") from None
+        text = read_toml_text(p, "tolerance")
         return cls.from_toml_string(text, source=str(p))
 
     def to_toml(self, path: str | Path) -> None:
