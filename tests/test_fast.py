@@ -544,3 +544,12 @@ def test_robot_cache_keeps_dataclass_semantics(table2):
                                               table2.inverse([0.0, -500.0, 0.0]))
     other = table2.with_errors(da=0.05)
     assert not np.array_equal(other.chains().a, ch.a)
+
+
+def test_use_backend_restores_the_previous_choice():
+    from deltacomp import kinematics
+
+    before = kinematics.backend()
+    with kinematics.use_backend("numpy"):
+        assert kinematics.backend() == "numpy"
+    assert kinematics.backend() == before

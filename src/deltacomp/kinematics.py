@@ -41,6 +41,8 @@ reference the kernels are tested against (1e-12 rad, 1e-9 mm, identical reason c
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 from dataclasses import dataclass
 
@@ -146,6 +148,18 @@ def set_backend(name: str | None) -> None:
         _fast_mod, _fast_error = mod, None
     else:
         raise ValueError(f"backend: expected 'numba', 'numpy' or None, got {name!r}")
+
+
+@contextlib.contextmanager
+def use_backend(name: str | None):
+    """Context manager: :func:`set_backend` ``name`` inside the block, the previous choice after."""
+    global _fast_mod, _fast_error
+    saved = (_fast_mod, _fast_error)
+    set_backend(name)
+    try:
+        yield
+    finally:
+        _fast_mod, _fast_error = saved
 
 
 #: Number of parameters per chain of the kernels' parameter table, see :func:`param_table`.

@@ -29,8 +29,13 @@ def run_paper(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     from ..paper_example import PAPER_FIT, PAPER_ITER, UNCOMP, run_paper_example, write_paper_outputs
 
+    from .. import kinematics
+
     t0 = time.perf_counter()
-    ex = run_paper_example()
+    # 31 points: the NumPy reference path (same results to 1e-9 mm, tests/test_fast.py) runs
+    # this job in under 3 s, while compiling the kernels on a fresh install takes about 30 s once.
+    with kinematics.use_backend("numpy"):
+        ex = run_paper_example()
     files = write_paper_outputs(ex, args.out)
     out = Path(args.out)
     what = {
@@ -57,3 +62,4 @@ def run_paper(args: argparse.Namespace) -> int:
           f"{s['exact']['residual_after_max_mm']:.1e} mm")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
+
