@@ -283,7 +283,7 @@ def compensate(
     P = as_batch3(points, "points")
     if name == "exact" and isinstance(predictor, str) and _fast_kernels() is not None:
         res = _exact_compiled(robot, P, tol, max_iter)
-        if on_failure == "raise":
+        if on_failure == "raise" and not res.converged.all():
             res.raise_if_failed()
         return res
     shape = P.shape[:-1]
@@ -376,6 +376,13 @@ def _exact_compiled(robot: DeltaRobot, P, tol: float, max_iter: int) -> Compensa
         buf = np.empty(15)
         st, ev, _, _ = fast.compensate_point(float(P[0]), float(P[1]), float(P[2]), Qn, Qa, -1.0,
                                              float(tol), int(max_iter) + 1, buf)
+        if st == 0:  # converged: the kernel's buffer is the result (the latency-critical case)
+            return CompensationResult(
+                points=P, theta=buf[0:3], theta_nominal=buf[3:6], target=buf[6:9],
+                error_before=buf[9:12], residual=buf[12:15], iterations=np.asarray(ev - 1),
+                converged=np.asarray(True), reason=np.asarray(0, dtype=np.int8),
+                predictor="exact", tol=tol,
+            )
         status, evals = np.array([st], dtype=np.int8), np.array([ev], dtype=np.int64)
         theta, theta_nom, target = buf[0:3][None], buf[3:6][None], buf[6:9][None]
         before, resid = buf[9:12][None], buf[12:15][None]
