@@ -92,20 +92,25 @@ class CsvTable:
         return out
 
 
+def _read_text(path: str | Path, error: type[Exception], kind: str, encoding: str = "utf-8") -> str:
+    """The text of a file; a missing, unreadable or non-UTF-8 file raises ``error`` naming it."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise error(f"{p}: {kind} file not found") from None
+    except IsADirectoryError:
+        raise error(f"{p}: is a directory, not a {kind} file") from None
+    except UnicodeDecodeError:
+        raise error(f"{p}: not a UTF-8 text file") from None
+    except OSError as exc:
+        raise error(f"{p}: cannot read {kind} file: {exc.strerror}") from None
+
+
 def _open_text(path: str | Path) -> tuple[str, str]:
     if str(path) == "-":
         return "<stdin>", sys.stdin.read()
-    p = Path(path)
-    try:
-        return str(p), p.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise InputFileError(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise InputFileError(f"{p}: is a directory, not a CSV file") from None
-    except UnicodeDecodeError:
-        raise InputFileError(f"{p}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise InputFileError(f"{p}: cannot read: {exc.strerror}") from None
+    return str(Path(path)), _read_text(path, InputFileError, "CSV", encoding="utf-8-sig")
 
 
 def read_csv(path: str | Path, *, required: Sequence[str] = (), min_rows: int = 1) -> CsvTable:
@@ -164,17 +169,7 @@ def read_toml_text(path: str | Path, kind: str) -> str:
     raises :class:`RobotFileError` naming it."""
     from .exceptions import RobotFileError
 
-    p = Path(path)
-    try:
-        return p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise RobotFileError(f"{p}: {kind} file not found") from None
-    except IsADirectoryError:
-        raise RobotFileError(f"{p}: is a directory, not a {kind} file") from None
-    except UnicodeDecodeError:
-        raise RobotFileError(f"{p}: not a UTF-8 text file") from None
-    except OSError as exc:
-        raise RobotFileError(f"{p}: cannot read {kind} file: {exc.strerror}") from None
+    return _read_text(path, RobotFileError, kind)
 
 
 def format_number(v: float) -> str:
