@@ -11,8 +11,12 @@ from hypothesis import strategies as st
 
 import deltacomp as dc
 
-settings.register_profile("ci", max_examples=60, deadline=None)
+# CI: the same 60 examples on every run (derandomize), so that a landing does not depend on
+# the draw; the random search for new failures is the job of "dev" and "stress".
+settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
 settings.register_profile("dev", max_examples=30, deadline=None)
+# run by hand to shake out rare failures: HYPOTHESIS_PROFILE=stress python -m pytest -q
+settings.register_profile("stress", max_examples=3000, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 

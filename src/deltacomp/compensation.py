@@ -298,7 +298,9 @@ def compensate(
     iterations = np.zeros(n, dtype=np.int64)
 
     if name == "direct":
-        err0 = position_error(robot, Pf, "exact", unreachable="nan")
+        # the exact error before, from the nominal inverse already solved above
+        fw0 = robot.solve_forward(np.where(inv0.reachable[:, None], theta_nom, 0.0))
+        err0 = np.where((inv0.reachable & fw0.reachable)[:, None], fw0.points - Pf, np.nan)
         inv_act = robot.solve_inverse(Pf)
         theta = inv_act.theta.copy()
         reason[(reason == 0) & ~inv_act.reachable] = 5
