@@ -331,6 +331,7 @@ def test_compiled_exact_path_matches_numpy_loop():
     pts = np.concatenate([
         dc.paper_trajectory(dc.paper_times()),
         [[0.0, -2000.0, 0.0]],                       # outside the workspace: reason 2
+        [[-200.0, -550.0, -100.0]],                  # ... for chains 2 and 3 only
         [[0.0, -599.9, 0.0], [0.0, -350.0, 0.0]],    # near the boundary
     ])
     fast = compensate(robot, pts, "exact", on_failure="report", max_iter=20)
@@ -352,3 +353,37 @@ def test_compiled_exact_path_matches_numpy_loop():
         assert int(one.reason) == int(fast.reason[k]) and int(one.iterations) == int(fast.iterations[k])
         assert np.allclose(one.theta, fast.theta[k], rtol=0, atol=1e-12, equal_nan=True)
         assert np.allclose(one.residual, fast.residual[k], rtol=0, atol=1e-9, equal_nan=True)
+
+
+def test_compiled_direct_path_matches_numpy_route():
+    """'direct' runs in three compiled passes when numba is there; same reasons, NaN pattern and
+    numbers as the NumPy route, for converged points, points outside the nominal workspace
+    (reason 2) and points the actual robot cannot reach (reason 5)."""
+    from deltacomp import kinematics
+
+    if kinematics.backend() != "numba":
+        pytest.skip("numba backend not in use")
+    rng = np.random.default_rng(12)
+    errors = dc.ErrorParams.from_vector(rng.uniform(-0.02, 0.02, 25))
+    robot = dc.DeltaRobot.paper().with_errors(errors).with_errors(dc=-5.0)
+    ys = np.linspace(-620.0, -560.0, 601)
+    line = np.stack([np.zeros_like(ys), ys, np.zeros_like(ys)], axis=-1)
+    pts = np.concatenate([dc.paper_trajectory(dc.paper_times()), line,
+                          [[0.0, -2000.0, 0.0], [900.0, -500.0, 0.0],
+                           [-200.0, -550.0, -100.0], [0.0, -500.0, 0.0]]]).reshape(-1, 2, 3)
+    fast = compensate(robot, pts, "direct", on_failure="report")
+    kinematics.set_backend("numpy")
+    try:
+        ref = compensate(robot, pts, "direct", on_failure="report")
+    finally:
+        kinematics.set_backend(None)
+    assert {0, 2, 5} <= set(fast.reason.ravel().tolist())
+    assert fast.theta.shape == pts.shape and fast.iterations.shape == pts.shape[:-1]
+    assert np.array_equal(fast.reason, ref.reason)
+    assert np.array_equal(fast.iterations, ref.iterations)
+    assert np.array_equal(fast.converged, ref.converged)
+    for f in ("theta", "theta_nominal", "target", "error_before", "residual"):
+        a, b = getattr(fast, f), getattr(ref, f)
+        assert np.array_equal(np.isnan(a), np.isnan(b)), f
+        assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), f
+    assert np.nanmax(np.abs(fast.residual)) < 1e-9

@@ -84,7 +84,8 @@ class CompensationResult:
         Driving angles to command (NaN where no command exists: reasons 2-5). For a point
         that did not converge (reason 1) it is the last iterate's command.
     theta_nominal : ndarray, (..., 3), rad
-        Nominal inverse of ``P`` (the uncompensated command).
+        Nominal inverse of ``P`` (the uncompensated command); all three NaN where ``P`` is
+        outside the nominal workspace (reason 2).
     target : ndarray, (..., 3), mm
         Biased target ``Q`` whose nominal inverse is ``theta`` (for ``'direct'``, the nominal
         robot's forward kinematics of ``theta``).
@@ -286,13 +287,19 @@ def compensate(
         if on_failure == "raise" and not res.converged.all():
             res.raise_if_failed()
         return res
+    if name == "direct" and _fast_kernels() is not None:
+        res = _direct_compiled(robot, P, tol)
+        if on_failure == "raise" and not res.converged.all():
+            res.raise_if_failed()
+        return res
     shape = P.shape[:-1]
     Pf = P.reshape(-1, 3)
     n = Pf.shape[0]
     nominal = robot.nominal()
     nom_chains = nominal.chains()
     inv0 = solve_inverse(Pf, nom_chains)
-    theta_nom = inv0.theta
+    # a command exists for all three chains or for none (as in the compiled kernels)
+    theta_nom = np.where(inv0.reachable[:, None], inv0.theta, np.nan)
     reason = np.zeros(n, dtype=np.int8)
     reason[~inv0.reachable] = 2
     iterations = np.zeros(n, dtype=np.int64)
@@ -422,6 +429,45 @@ def _exact_compiled(robot: DeltaRobot, P, tol: float, max_iter: int) -> Compensa
         converged=(reason == 0).reshape(shape),
         reason=reason.reshape(shape),
         predictor="exact",
+        tol=tol,
+    )
+
+
+def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
+    """The ``'direct'`` route of :func:`compensate` straight on the compiled batched kernels:
+    the nominal inverse and the actual forward of it (the exact error before), the actual
+    robot's own inverse checked by its forward (the residual), and the nominal forward of the
+    result (the equivalent biased target). The NumPy route of :func:`compensate` computes the
+    same through the kinematics' result objects; the tests compare the two."""
+    fast = _fast_kernels()
+    qn, qa = robot._nominal_kernel_table.reshape(3, -1), robot._kernel_table.reshape(3, -1)
+    shape = P.shape[:-1]
+    Pf = P.reshape(-1, 3)
+    thn, _, _, _, ok_n = fast.solve_inverse(Pf, qn, -1.0)
+    thn[~ok_n] = np.nan
+    before, _, _ = fast.solve_forward(thn, qa)  # NaN where it fails, and where thn is NaN
+    th, _, _, _, ok_a = fast.solve_inverse(Pf, qa, -1.0)
+    reached, _, ok_f = fast.solve_forward(th, qa)
+    ok = ok_n & ok_a & ok_f
+    reason = np.where(ok_n, np.where(ok, 0, 5), 2).astype(np.int8)
+    bad = ~ok
+    th[bad] = np.nan
+    target, _, _ = fast.solve_forward(th, qn)
+    reached -= Pf
+    reached[bad] = np.nan
+    before -= Pf
+    s3 = shape + (3,)
+    return CompensationResult(
+        points=P,
+        theta=th.reshape(s3),
+        theta_nominal=thn.reshape(s3),
+        target=target.reshape(s3),
+        error_before=before.reshape(s3),
+        residual=reached.reshape(s3),
+        iterations=ok.astype(np.int64).reshape(shape),
+        converged=ok.reshape(shape),
+        reason=reason.reshape(shape),
+        predictor="direct",
         tol=tol,
     )
 
