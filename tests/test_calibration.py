@@ -268,6 +268,58 @@ def test_plan_e_criterion(nominal):
     assert p.sigma_min > np.max(p.random_sigma_min)
 
 
+@pytest.mark.parametrize("length", [None, 100.0])
+def test_plan_pairs_beats_random_pairs(nominal, length):
+    """Ball-bar pairs: the D-optimal plan beats random pairs of the same kind on every measure;
+    with a bar length each pair's nominal tool positions are exactly that far apart; both ends
+    inside the workspace; the base set is what distances identify (no dd, no common rotation)."""
+    p = cal.plan_pairs(nominal, 40, length_mm=length, n_candidates=1000, n_random=30, seed=2)
+    assert isinstance(p, cal.PairPlan) and p.theta_a.shape == p.theta_b.shape == (40, 3)
+    assert len(p.fitted) == 14 and "dd" not in p.fitted and "dalpha_1" not in p.fitted
+    assert p.logdet > np.max(p.random_logdet)
+    assert p.sigma_min > np.median(p.random_sigma_min)
+    assert p.predicted_rms_mm < np.median(p.random_predicted_rms_mm)
+    np.testing.assert_allclose(nominal.forward(p.theta_a), p.points_a, atol=1e-9)
+    np.testing.assert_allclose(nominal.forward(p.theta_b), p.points_b, atol=1e-9)
+    ws = cal.Workspace.default(nominal)
+    assert ws.contains(p.points_a).all() and ws.contains(p.points_b).all()
+    if length is not None:
+        np.testing.assert_allclose(p.distance_mm, length, atol=1e-9)
+    d = p.to_dict()
+    assert d["n_pairs"] == 40 and d["length_mm"] == length
+    assert p.summary().startswith("40 pose pairs (D-optimal over 1000 candidates) for 14 base parameters")
+    assert "predicted RMS distance error" in p.summary()
+
+
+def test_planned_pairs_calibrate_better_than_random_pairs(nominal):
+    """The plan's promise checked by fitting: with the same noise, 40 planned 100 mm bar pairs
+    predict fresh distances better than 40 random bar pairs, over 8 simulated robots (the median
+    of the RMS prediction errors), and both to about the noise level."""
+    plan = cal.plan_pairs(nominal, 40, length_mm=100.0, n_candidates=1000, n_random=5, seed=3)
+    rng = np.random.default_rng(4)
+    fa, fb = cal.random_pairs(nominal, 500, rng, length_mm=100.0)
+    planned, random = [], []
+    for _ in range(8):
+        true = nominal.with_errors(random_errors(rng))
+        d_true = np.linalg.norm(true.forward(fa) - true.forward(fb), axis=-1)
+        ra, rb = cal.random_pairs(nominal, 40, rng, length_mm=100.0)
+        for (ta, tb), out in (((plan.theta_a, plan.theta_b), planned), ((ra, rb), random)):
+            res = cal.calibrate(nominal, cal.simulate_distances(true, ta, tb, noise_mm=NOISE, rng=rng).measurements)
+            d = np.linalg.norm(res.robot.forward(fa) - res.robot.forward(fb), axis=-1)
+            out.append(np.sqrt(np.mean((d - d_true) ** 2)))
+    assert np.median(planned) < np.median(random)
+    assert np.median(planned) <= NOISE
+
+
+def test_pairs_need_a_bar_that_fits_and_enough_pairs(nominal):
+    with pytest.raises(dc.ParameterError, match="too few well-conditioned pose pairs 400 mm apart"):
+        cal.random_pairs(nominal, 10, 0, length_mm=400.0)
+    with pytest.raises(dc.ParameterError, match="bar length: expected a positive number of mm"):
+        cal.random_pairs(nominal, 10, 0, length_mm=-1.0)
+    with pytest.raises(dc.ParameterError, match=r"14 base parameters need at least 15 pairs \(1 equation each\)"):
+        cal.plan_pairs(nominal, 14, n_candidates=200)
+
+
 def test_plan_needs_enough_poses(nominal):
     with pytest.raises(dc.ParameterError, match="at least 6 poses"):
         cal.plan_poses(nominal, 5)

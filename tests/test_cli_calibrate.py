@@ -93,6 +93,43 @@ def test_distances_file(tmp_path):
     assert "dalpha_1" in acts and r["residuals_after"]["distance_rms_mm"] < 0.015
 
 
+def test_pair_plan_simulate_calibrate(tmp_path, capsys):
+    """plan --pairs --bar-mm -> simulate-measurements --poses (distance rows) -> calibrate."""
+    plan, meas = tmp_path / "pairs.csv", tmp_path / "meas.csv"
+    assert run("calibrate", "plan", "--pairs", "--bar-mm", 100, "--n", 30, "--candidates", 600,
+               "--random-sets", 10, "--out", plan, "--report", tmp_path / "plan.json") == 0
+    assert "30 pose pairs" in capsys.readouterr().out
+    head, rows = read(plan)
+    assert head == ["pair", *cal.DISTANCE_COLUMNS[:6], "distance_nominal_mm"] and len(rows) == 30
+    assert np.allclose([float(r[-1]) for r in rows], 100.0, atol=1e-9)
+    rep = json.loads((tmp_path / "plan.json").read_text())
+    assert rep["n_pairs"] == 30 and rep["length_mm"] == 100.0
+    assert run("simulate-measurements", "--robot", "paper-table2", "--poses", plan, "--seed", 2,
+               "--out", meas) == 0
+    head, rows = read(meas)
+    assert head == ["pair", "distance_nominal_mm", *cal.DISTANCE_COLUMNS, "sigma_mm"] and len(rows) == 30
+    assert run("calibrate", "--in", meas, "--out", tmp_path / "c.toml", "--report", tmp_path / "r.json") == 0
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["residuals_after"]["distance_rms_mm"] < 0.015 < r["residuals_before"]["distance_rms_mm"]
+
+
+def test_pair_plan_usage_errors(tmp_path, capsys):
+    out = tmp_path / "p.csv"
+    assert run("calibrate", "plan", "--bar-mm", 100, "--out", out) == 1
+    assert "use it with --pairs" in capsys.readouterr().err
+    assert run("calibrate", "plan", "--pairs", "--frame", "--out", out) == 1
+    assert "distances do not depend on the instrument frame" in capsys.readouterr().err
+    assert run("calibrate", "plan", "--pairs", "--bar-mm", 500, "--out", out) == 1
+    assert "too few well-conditioned pose pairs 500 mm apart" in capsys.readouterr().err
+    assert not out.exists()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("pose,theta1_deg,theta2_deg\n1,40,40\n")
+    assert run("simulate-measurements", "--poses", bad, "--out", out) == 1
+    err = capsys.readouterr().err
+    assert "bad.csv: expected the pose columns theta1_deg, theta2_deg, theta3_deg or the pair columns" in err
+    assert not out.exists()
+
+
 def test_outliers_named_with_robust_loss(files, tmp_path):
     m = tmp_path / "m.csv"
     assert run("simulate-measurements", "--poses", files / "poses.csv", "--outliers", 0.1, "--seed", 4,

@@ -93,7 +93,10 @@ __all__ = [
     "Workspace",
     "random_poses",
     "PosePlan",
+    "PairPlan",
     "plan_poses",
+    "plan_pairs",
+    "random_pairs",
     "SimulatedMeasurements",
     "simulate_positions",
     "simulate_distances",
@@ -1566,6 +1569,12 @@ class Workspace:
     def default(cls, robot: DeltaRobot) -> "Workspace":
         return cls(0.5 * robot.a, -(robot.c + 0.8 * robot.a + robot.d), -(robot.c + robot.d))
 
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each of ``points (..., 3)`` mm lies in the cylinder, shape ``(...)``."""
+        p = as_batch3(points, "points")
+        return (np.hypot(p[..., 0], p[..., 2]) <= self.radius_mm) & (p[..., 1] >= self.y_min_mm) & (
+            p[..., 1] <= self.y_max_mm)
+
     def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
         """``n`` points uniform in the cylinder, ``(n, 3)`` mm."""
         r = self.radius_mm * np.sqrt(rng.uniform(0.0, 1.0, n))
@@ -1587,15 +1596,9 @@ def random_poses(
     out: list[NDArray] = []
     have = 0
     for _ in range(50):
-        pts = ws.sample(rng, max(2 * (n - have), 16))
-        res = solve_inverse(pts, nominal.chains())
-        ok = res.reachable
-        th = res.theta[ok]
-        if th.size:
-            c = conditioning(pts[ok], th, nominal.chains())
-            th = th[c.cond < max_cond]
-        out.append(th)
-        have += len(th)
+        th, ok = _good_poses(nominal, ws.sample(rng, max(2 * (n - have), 16)), max_cond)
+        out.append(th[ok])
+        have += int(ok.sum())
         if have >= n:
             break
     theta = np.concatenate(out)[:n]
@@ -1604,36 +1607,85 @@ def random_poses(
     return theta
 
 
+def _good_poses(nominal: DeltaRobot, pts: NDArray[np.float64], max_cond: float):
+    """Nominal inverse of ``pts (m, 3)`` mm and whether each pose is reachable with a kinematic
+    condition number below ``max_cond``: ``theta (m, 3)`` rad (NaN where not), ``ok (m,)``."""
+    res = solve_inverse(pts, nominal.chains())
+    ok = res.reachable.copy()
+    if ok.any():
+        c = conditioning(pts[ok], res.theta[ok], nominal.chains())
+        ok[np.flatnonzero(ok)[~(c.cond < max_cond)]] = False
+    return res.theta, ok
+
+
+def random_pairs(
+    robot: DeltaRobot, n: int, rng: np.random.Generator | int | None = None,
+    workspace: Workspace | None = None, *, length_mm: float | None = None, max_cond: float = 20.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``n`` random pairs of commanded poses, ``theta_a, theta_b (n, 3)`` rad, both ends inside
+    ``workspace`` and well conditioned (as :func:`random_poses`). Without ``length_mm`` the two
+    ends are independent; with it the nominal tool positions are exactly ``length_mm`` apart in a
+    random direction (a ball bar of that length)."""
+    rng = np.random.default_rng(rng)
+    ws = workspace or Workspace.default(robot)
+    if length_mm is None:
+        th = random_poses(robot, 2 * n, rng, ws, max_cond=max_cond)
+        return th[:n], th[n:]
+    L = float(length_mm)
+    if not (math.isfinite(L) and L > 0):
+        raise ParameterError(f"bar length: expected a positive number of mm, got {length_mm}")
+    nominal = robot.nominal()
+    out_a: list[NDArray] = []
+    out_b: list[NDArray] = []
+    have = 0
+    for _ in range(50):
+        m = max(4 * (n - have), 64)
+        A = ws.sample(rng, m)
+        u = rng.normal(size=(m, 3))
+        B = A + L * u / np.linalg.norm(u, axis=-1, keepdims=True)
+        inside = ws.contains(B)
+        ta, oka = _good_poses(nominal, A[inside], max_cond)
+        tb, okb = _good_poses(nominal, B[inside], max_cond)
+        ok = oka & okb
+        out_a.append(ta[ok])
+        out_b.append(tb[ok])
+        have += int(ok.sum())
+        if have >= n:
+            break
+    if have < n:
+        raise ParameterError(
+            f"too few well-conditioned pose pairs {L:g} mm apart fit in the workspace {ws} "
+            f"(found {have} of {n}); use a shorter bar or a larger workspace")
+    return np.concatenate(out_a)[:n], np.concatenate(out_b)[:n]
+
+
 @dataclass(frozen=True)
-class PosePlan:
-    """Result of :func:`plan_poses`.
+class _PlanStats:
+    """What a measurement plan achieves (the common part of :class:`PosePlan` and
+    :class:`PairPlan`).
 
     Attributes
     ----------
-    theta : ndarray, (n, 3), rad
-        Planned commanded poses.
-    points : ndarray, (n, 3), mm
-        Where the nominal robot puts the tool there.
     criterion : str
         ``'D'`` (log-determinant) or ``'E'`` (smallest singular value).
     fitted : list of str
         The base parameters the plan is for.
     identifiability : Identifiability
-        Of the planned poses (its condition number is what :func:`calibrate` will report).
+        Of the planned measurements (its condition number is what :func:`calibrate` will report).
     sigma_min, logdet : float
         Smallest singular value and log-determinant of the information matrix ``J^T J`` of the
-        planned poses, ``J`` scaled by the parameters' RMS position effect over the candidates.
+        planned measurements, ``J`` scaled by the parameters' RMS position effect over the
+        candidates.
     predicted_rms_mm : float
-        Expected RMS 3-D prediction error over the candidate poses after calibration with
-        ``noise_mm`` per coordinate: ``noise * sqrt(mean trace(J_c (J^T J)^-1 J_c^T))``.
+        Expected RMS error of the calibrated model's prediction of the measured quantity (the 3-D
+        tool position for poses, the distance for pairs) over all candidates, with ``noise_mm``
+        per measured coordinate: ``noise * sqrt(mean trace(J_c (J^T J)^-1 J_c^T))``.
     random_cond, random_sigma_min, random_logdet, random_predicted_rms_mm : ndarray
-        The same for ``n_random`` sets of ``n`` random candidate poses.
+        The same for ``n_random`` sets of as many random candidates.
     n_candidates : int
     noise_mm : float
     """
 
-    theta: NDArray[np.float64]
-    points: NDArray[np.float64]
     criterion: str
     fitted: list[str]
     identifiability: Identifiability
@@ -1647,29 +1699,36 @@ class PosePlan:
     n_candidates: int
     noise_mm: float
 
+    _what = "poses"
+    _quantity = "RMS error"
+
     @property
     def cond(self) -> float:
         return self.identifiability.condition_number
 
+    @property
+    def n_planned(self) -> int:
+        raise NotImplementedError
+
     def summary(self) -> str:
         med = lambda v: float(np.median(v))  # noqa: E731
         return (
-            f"{len(self.theta)} poses ({self.criterion}-optimal over {self.n_candidates} candidates) for "
-            f"{len(self.fitted)} base parameters:\n"
+            f"{self.n_planned} {self._what} ({self.criterion}-optimal over {self.n_candidates} candidates) "
+            f"for {len(self.fitted)} base parameters:\n"
             f"  planned: condition number {self.cond:.4g}, sigma_min {self.sigma_min:.4g}, "
-            f"log det {self.logdet:.4g}, predicted RMS error {self.predicted_rms_mm:.3g} mm "
+            f"log det {self.logdet:.4g}, predicted {self._quantity} {self.predicted_rms_mm:.3g} mm "
             f"at {self.noise_mm:g} mm noise\n"
             f"  random (median of {len(self.random_cond)} sets): condition number "
             f"{med(self.random_cond):.4g}, sigma_min {med(self.random_sigma_min):.4g}, log det "
-            f"{med(self.random_logdet):.4g}, predicted RMS error {med(self.random_predicted_rms_mm):.3g} mm"
+            f"{med(self.random_logdet):.4g}, predicted {self._quantity} "
+            f"{med(self.random_predicted_rms_mm):.3g} mm"
         )
 
-    def to_dict(self) -> dict[str, Any]:
+    def _stats_dict(self) -> dict[str, Any]:
         def stats(v):
             return {"median": float(np.median(v)), "min": float(np.min(v)), "max": float(np.max(v))}
 
-        return _json_safe({
-            "n_poses": len(self.theta),
+        return {
             "criterion": self.criterion,
             "n_candidates": self.n_candidates,
             "fitted": list(self.fitted),
@@ -1680,7 +1739,69 @@ class PosePlan:
                        "sigma_min": stats(self.random_sigma_min), "logdet": stats(self.random_logdet),
                        "predicted_rms_mm": stats(self.random_predicted_rms_mm)},
             "identifiability": self.identifiability.to_dict(),
-        })
+        }
+
+
+@dataclass(frozen=True)
+class PosePlan(_PlanStats):
+    """Result of :func:`plan_poses`: the fields of the plan's statistics (criterion, fitted,
+    identifiability, sigma_min, logdet, predicted_rms_mm, random_*, n_candidates, noise_mm:
+    see ``_PlanStats``) and
+
+    Attributes
+    ----------
+    theta : ndarray, (n, 3), rad
+        Planned commanded poses.
+    points : ndarray, (n, 3), mm
+        Where the nominal robot puts the tool there.
+    """
+
+    theta: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    points: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def n_planned(self) -> int:
+        return len(self.theta)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _json_safe({"n_poses": len(self.theta), **self._stats_dict()})
+
+
+@dataclass(frozen=True)
+class PairPlan(_PlanStats):
+    """Result of :func:`plan_pairs`: pairs of poses for distance measurements (a ball bar or an
+    artefact), with the statistics of :class:`PosePlan` and
+
+    Attributes
+    ----------
+    theta_a, theta_b : ndarray, (n, 3), rad
+        The two commanded poses of each pair.
+    points_a, points_b : ndarray, (n, 3), mm
+        Where the nominal robot puts the tool there.
+    length_mm : float or None
+        The bar length the pairs were planned for (their nominal distance), or None (any).
+    """
+
+    theta_a: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    theta_b: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    points_a: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    points_b: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    length_mm: float | None = None
+
+    _what = "pose pairs"
+    _quantity = "RMS distance error"
+
+    @property
+    def n_planned(self) -> int:
+        return len(self.theta_a)
+
+    @property
+    def distance_mm(self) -> NDArray[np.float64]:
+        """Nominal distance of each pair, ``(n,)`` mm."""
+        return np.linalg.norm(self.points_a - self.points_b, axis=-1)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _json_safe({"n_pairs": len(self.theta_a), "length_mm": self.length_mm, **self._stats_dict()})
 
 
 def _info_stats(Jc: NDArray, sel: NDArray, noise: float) -> tuple[float, float, float]:
@@ -1728,27 +1849,90 @@ def plan_poses(
     rng = np.random.default_rng(seed)
     theta_c = random_poses(robot, n_candidates, rng, workspace, max_cond=max_cond)
     pts_c = robot.forward(theta_c)
-    meas_c = Measurements.from_positions(theta_c, pts_c)
-    model = _Model(robot, meas_c, np.eye(3) if frame else None)
+    Jc, base = _candidate_rows(robot, Measurements.from_positions(theta_c, pts_c), frame, fit, n)
+
+    sel_arr = _optimal_design(Jc, n, criterion, exchange_passes)
+    theta = theta_c[sel_arr]
+    idf = identifiability(robot, Measurements.from_positions(theta, pts_c[sel_arr]), base, frame=frame)
+    return PosePlan(theta=theta, points=pts_c[sel_arr],
+                    **_design_stats(Jc, sel_arr, criterion, base, idf, n_random, noise_mm, rng))
+
+
+def _candidate_rows(robot: DeltaRobot, meas: Measurements, frame: bool, fit: str | Iterable[str] | None,
+                    n: int) -> tuple[NDArray[np.float64], list[str]]:
+    """The identification rows of every candidate measurement, ``(n_candidates, k, p)`` (k = 3
+    for positions, 1 for distances), scaled by the parameters' RMS position effect, for the base
+    parameter set found on all candidates (or the explicit ``fit``, which must be identifiable);
+    checks that ``n`` measurements give more equations than parameters."""
+    pos = meas.n_positions > 0
+    what, k, unit = ("positions", 3, "poses") if pos else ("distances", 1, "pairs")
+    model = _Model(robot, meas, np.eye(3) if frame else None)
     full = np.concatenate([robot.errors.as_vector(), np.zeros(6 if frame else 0)])
     explicit = resolve_names(fit, frame=frame)
     names = explicit or parameter_candidates(frame)
-    idx = [model.full_names().index(k) for k in names]
+    idx = [model.full_names().index(name) for name in names]
     Jfull = model.jacobian(full)[:, idx]
     scale = model.position_effect(full)[idx]
-    idf_all = _analyse(Jfull, scale, names, 1e-8, "the measured positions")
+    idf_all = _analyse(Jfull, scale, names, 1e-8, f"the measured {what}")
     if explicit is not None and not idf_all.full_rank:
         raise ParameterError(
-            "the chosen parameters cannot all be identified from positions: "
+            f"the chosen parameters cannot all be identified from {what}: "
             + "; ".join(f"{d.direction} ({d.acts_as})" for d in idf_all.dependencies)
         )
-    base = idf_all.base
+    base = list(idf_all.base)
     p = len(base)
-    if 3 * n <= p:
-        raise ParameterError(f"{p} base parameters need at least {p // 3 + 1} poses (3 equations each), got n={n}")
+    if k * n <= p:
+        each = "3 equations" if k == 3 else "1 equation"
+        raise ParameterError(f"{p} base parameters need at least {p // k + 1} {unit} ({each} each), got n={n}")
     bidx = [names.index(b) for b in base]
-    Jc = (Jfull[:, bidx] / np.where(scale[bidx] > 0, scale[bidx], 1.0)).reshape(len(theta_c), 3, p)
+    Jc = (Jfull[:, bidx] / np.where(scale[bidx] > 0, scale[bidx], 1.0)).reshape(-1, k, p)
+    return Jc, base
 
+
+def plan_pairs(
+    robot: DeltaRobot,
+    n: int = 60,
+    *,
+    length_mm: float | None = None,
+    fit: str | Iterable[str] | None = None,
+    criterion: str = "D",
+    workspace: Workspace | None = None,
+    n_candidates: int = 3000,
+    n_random: int = 50,
+    noise_mm: float = 0.01,
+    seed: int | None = 0,
+    max_cond: float = 20.0,
+    exchange_passes: int = 3,
+) -> PairPlan:
+    """Choose ``n`` well-conditioned pairs of poses for distance measurements.
+
+    The counterpart of :func:`plan_poses` for a ball bar or a measured artefact: candidates are
+    ``n_candidates`` random pairs (:func:`random_pairs`; with ``length_mm`` the two nominal tool
+    positions are that far apart, as a bar of fixed length needs), each gives one equation (its
+    distance), the base parameter set is what distances can identify on all candidates (they
+    cannot see ``dd`` or a rigid motion of the whole workspace), and the design is the same D-
+    or E-optimal greedy selection and exchange. The result compares the plan with ``n_random``
+    sets of ``n`` random candidate pairs.
+    """
+    if criterion not in ("D", "E"):
+        raise ParameterError(f"criterion: expected 'D' or 'E', got {criterion!r}")
+    rng = np.random.default_rng(seed)
+    ta, tb = random_pairs(robot, n_candidates, rng, workspace, length_mm=length_mm, max_cond=max_cond)
+    pa, pb = robot.forward(ta), robot.forward(tb)
+    meas_c = Measurements.from_distances(ta, tb, np.linalg.norm(pa - pb, axis=-1))
+    Jc, base = _candidate_rows(robot, meas_c, False, fit, n)
+    sel = _optimal_design(Jc, n, criterion, exchange_passes)
+    idf = identifiability(robot, meas_c.subset(distances=sel), base)
+    return PairPlan(theta_a=ta[sel], theta_b=tb[sel], points_a=pa[sel], points_b=pb[sel],
+                    length_mm=None if length_mm is None else float(length_mm),
+                    **_design_stats(Jc, sel, criterion, base, idf, n_random, noise_mm, rng))
+
+
+def _optimal_design(Jc: NDArray[np.float64], n: int, criterion: str, exchange_passes: int) -> NDArray[np.int64]:
+    """Indices of ``n`` of the candidates whose stacked rows ``Jc (n_candidates, k, p)`` (k rows
+    each: 3 for a position, 1 for a distance) maximise ``log det(J^T J)`` (``'D'``) or its
+    smallest eigenvalue (``'E'``): greedy selection, then Fedorov exchange passes."""
+    p = Jc.shape[-1]
     JcT = Jc.transpose(0, 2, 1)
     outer = JcT @ Jc  # (n_candidates, p, p): each candidate's information
 
@@ -1762,7 +1946,7 @@ def plan_poses(
         """Objective of ``M`` plus each candidate's information (D: up to the constant log det M,
         by the determinant lemma)."""
         if crit == "D":
-            A = (Jc @ np.linalg.inv(M)) @ JcT + np.eye(3)
+            A = (Jc @ np.linalg.inv(M)) @ JcT + np.eye(Jc.shape[1])
             return np.linalg.slogdet(A)[1]
         # E: screen by the log-det gain, then exact smallest eigenvalues of the 200 best
         gain = batch_objective(M + eps * np.eye(p), "D")
@@ -1772,8 +1956,8 @@ def plan_poses(
         out[top] = np.linalg.eigvalsh(M[None] + outer[top])[:, 0]
         return out
 
-    # greedy start (regularised log det: a single pose has rank 3 < p), then Fedorov exchange
-    eps = 1e-6 * np.trace(outer.sum(0)) / len(theta_c) / p
+    # greedy start (regularised log det: one candidate has rank k < p), then Fedorov exchange
+    eps = 1e-6 * np.trace(outer.sum(0)) / len(Jc) / p
     M = eps * np.eye(p)
     sel: list[int] = []
     for _ in range(n):
@@ -1798,35 +1982,28 @@ def plan_poses(
                 improved = True
         if not improved:
             break
-    sel_arr = np.array(sel)
-    smin, ld, pred = _info_stats(Jc, sel_arr, noise_mm)
-    theta = theta_c[sel_arr]
-    base_meas = Measurements.from_positions(theta, pts_c[sel_arr])
-    idf = identifiability(robot, base_meas, base, frame=frame)
+    return np.array(sel)
+
+
+def _design_stats(Jc: NDArray[np.float64], sel: NDArray[np.int64], criterion: str, base: Sequence[str],
+                  idf: "Identifiability", n_random: int, noise_mm: float,
+                  rng: np.random.Generator) -> dict[str, Any]:
+    """The design's conditioning next to ``n_random`` random sets of as many candidates (the
+    fields of :class:`_PlanStats`)."""
+    n, p = len(sel), Jc.shape[-1]
+    smin, ld, pred = _info_stats(Jc, sel, noise_mm)
     r_cond, r_smin, r_ld, r_pred = [], [], [], []
     for _ in range(n_random):
-        rs = rng.choice(len(theta_c), n, replace=False)
+        rs = rng.choice(len(Jc), n, replace=False)
         a, b, c = _info_stats(Jc, rs, noise_mm)
         r_cond.append(_cond_unit_columns(Jc[rs].reshape(-1, p)))
         r_smin.append(a)
         r_ld.append(b)
         r_pred.append(c)
-    return PosePlan(
-        theta=theta,
-        points=pts_c[sel_arr],
-        criterion=criterion,
-        fitted=list(base),
-        identifiability=idf,
-        sigma_min=smin,
-        logdet=ld,
-        predicted_rms_mm=pred,
-        random_cond=np.array(r_cond),
-        random_sigma_min=np.array(r_smin),
-        random_logdet=np.array(r_ld),
-        random_predicted_rms_mm=np.array(r_pred),
-        n_candidates=len(theta_c),
-        noise_mm=noise_mm,
-    )
+    return dict(criterion=criterion, fitted=list(base), identifiability=idf, sigma_min=smin, logdet=ld,
+                predicted_rms_mm=pred, random_cond=np.array(r_cond), random_sigma_min=np.array(r_smin),
+                random_logdet=np.array(r_ld), random_predicted_rms_mm=np.array(r_pred),
+                n_candidates=len(Jc), noise_mm=noise_mm)
 
 
 def _cond_unit_columns(J: NDArray[np.float64]) -> float:

@@ -20,6 +20,7 @@ from ..calibration import (
     Workspace,
     calibrate,
     parameter_unit,
+    plan_pairs,
     plan_poses,
     random_poses,
     read_measurements,
@@ -28,8 +29,10 @@ from ..calibration import (
     simulate_positions,
 )
 from ..exceptions import DeltaCompError, InputFileError, ParameterError
-from ..io import atomic_write_text, columns_from_arrays, write_csv
-from ._common import THETA_COLUMNS, add_robot_option, read_angles, robot_from_args
+from ..io import atomic_write_text, columns_from_arrays, read_csv, write_csv
+from ._common import THETA_COLUMNS, add_robot_option, robot_from_args
+
+PAIR_COLUMNS = DISTANCE_COLUMNS[:6]  # thetaA1_deg..thetaA3_deg, thetaB1_deg..thetaB3_deg
 
 _FIT_HELP = (
     "parameters to fit, comma-separated: per-chain names (da_2), sources for all chains (da), dd, "
@@ -69,9 +72,16 @@ def _add_fit_options(p: argparse.ArgumentParser, *, required: bool) -> None:
 
 def _add_plan_options(p: argparse.ArgumentParser) -> None:
     add_robot_option(p, "paper")
-    p.add_argument("--n", type=int, default=30, help="number of poses (default 30)")
+    p.add_argument("--n", type=int, help="number of poses (default 30), or of pairs with --pairs (default 60)")
     p.add_argument("--out", required=True, metavar="POSES.csv",
-                   help="poses: pose,theta1_deg,theta2_deg,theta3_deg,x_nominal_mm,y_nominal_mm,z_nominal_mm")
+                   help="poses: pose,theta1_deg,theta2_deg,theta3_deg,x_nominal_mm,y_nominal_mm,z_nominal_mm; "
+                   "with --pairs: pair,thetaA1_deg..thetaA3_deg,thetaB1_deg..thetaB3_deg,distance_nominal_mm")
+    p.add_argument("--pairs", action="store_true",
+                   help="plan pairs of poses for distance measurements (ball bar, artefact) instead of "
+                   "position measurements")
+    p.add_argument("--bar-mm", type=float, metavar="L",
+                   help="with --pairs: the two tool positions of each pair are L mm apart (a bar of "
+                   "fixed length); default: any distance")
     p.add_argument("--report", metavar="PLAN.json", help="JSON: conditioning of the plan and of random poses")
     p.add_argument("--criterion", choices=["D", "E"], default="D",
                    help="D: maximise log det of the information matrix (default); E: its smallest "
@@ -130,7 +140,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_robot_option(s, "paper-table2")
     src = s.add_mutually_exclusive_group(required=True)
-    src.add_argument("--poses", metavar="POSES.csv", help="commanded poses (theta1_deg..theta3_deg)")
+    src.add_argument("--poses", metavar="POSES.csv",
+                     help="commanded poses (theta1_deg..theta3_deg), or pairs of poses "
+                     "(thetaA1_deg..thetaB3_deg, e.g. from 'calibrate plan --pairs': distance rows)")
     src.add_argument("--random", type=int, metavar="N", help="N random poses in the workspace")
     s.add_argument("--distances", type=int, metavar="PAIRS",
                    help="write distance rows between PAIRS random pairs of the poses instead of positions")
@@ -263,20 +275,32 @@ def run_plan(args: argparse.Namespace) -> int:
         raise ParameterError("--in belongs to 'calibrate' (fitting), not to 'calibrate plan'")
     _check_out_dirs(args.out, args.report)
     robot = robot_from_args(args)
-    if args.n < 1:
-        raise ParameterError(f"--n must be positive, got {args.n}")
-    plan = plan_poses(
-        robot, args.n, fit=args.fit, frame=args.frame, criterion=args.criterion,
-        workspace=_workspace(args, robot), n_candidates=args.candidates, n_random=args.random_sets,
-        noise_mm=args.noise_mm, seed=args.seed,
-    )
-    deg = np.degrees(plan.theta)
-    rows = [[k + 1, *map(float, deg[k]), *map(float, plan.points[k])] for k in range(len(deg))]
-    comment = ("deltacomp calibrate plan: measure the tool at these commanded angles\n"
-               + plan.summary().replace("\n  ", "\n"))
+    n = args.n if args.n is not None else (60 if args.pairs else 30)
+    if n < 1:
+        raise ParameterError(f"--n must be positive, got {n}")
+    if args.bar_mm is not None and not args.pairs:
+        raise ParameterError("--bar-mm is the length of a bar between the two poses of a pair: use it with --pairs")
+    common = dict(fit=args.fit, criterion=args.criterion, workspace=_workspace(args, robot),
+                  n_candidates=args.candidates, n_random=args.random_sets, noise_mm=args.noise_mm,
+                  seed=args.seed)
+    if args.pairs:
+        if args.frame:
+            raise ParameterError("--frame: distances do not depend on the instrument frame; plan pairs without it")
+        plan = plan_pairs(robot, n, length_mm=args.bar_mm, **common)
+        da, db = np.degrees(plan.theta_a), np.degrees(plan.theta_b)
+        dist = plan.distance_mm
+        rows = [[k + 1, *map(float, da[k]), *map(float, db[k]), float(dist[k])] for k in range(n)]
+        header = ["pair", *PAIR_COLUMNS, "distance_nominal_mm"]
+        how = "measure the distance between the tool positions of each pair of commanded poses"
+    else:
+        plan = plan_poses(robot, n, frame=args.frame, **common)
+        deg = np.degrees(plan.theta)
+        rows = [[k + 1, *map(float, deg[k]), *map(float, plan.points[k])] for k in range(n)]
+        header = ["pose", *THETA_COLUMNS, "x_nominal_mm", "y_nominal_mm", "z_nominal_mm"]
+        how = "measure the tool at these commanded angles"
+    comment = f"deltacomp calibrate plan: {how}\n" + plan.summary().replace("\n  ", "\n")
     text = json.dumps(plan.to_dict(), indent=2, allow_nan=False) if args.report else None
-    write_csv(args.out, ["pose", *THETA_COLUMNS, "x_nominal_mm", "y_nominal_mm", "z_nominal_mm"], rows,
-              comment=comment)
+    write_csv(args.out, header, rows, comment=comment)
     if text is not None:
         atomic_write_text(args.report, text + "\n")
     _print(plan.summary(), args.out == "-")
@@ -289,8 +313,20 @@ def run_simulate(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     rng = np.random.default_rng(args.seed)
     table = None
+    theta_pairs = None
     if args.poses:
-        table, theta = read_angles(args.poses)
+        table = read_csv(args.poses)
+        if not table.has(*THETA_COLUMNS) and table.has(*PAIR_COLUMNS):  # pairs: distance rows
+            if args.distances is not None:
+                raise ParameterError(f"{args.poses} holds pairs of poses already; drop --distances")
+            theta_pairs = np.radians(table.floats(PAIR_COLUMNS)).reshape(-1, 2, 3)
+            theta = theta_pairs.reshape(-1, 3)
+        elif table.has(*THETA_COLUMNS):
+            theta = np.radians(table.floats(THETA_COLUMNS))
+        else:
+            raise InputFileError(
+                f"{table.source}: expected the pose columns {', '.join(THETA_COLUMNS)} or the pair "
+                f"columns {', '.join(PAIR_COLUMNS)}; the header has {table.columns}")
     else:
         if args.random < 1:
             raise ParameterError(f"--random must be positive, got {args.random}")
@@ -305,18 +341,21 @@ def run_simulate(args: argparse.Namespace) -> int:
         t = np.asarray(args.frame_mm or [0, 0, 0], float)
         frame = InstrumentFrame(np.concatenate([R.T @ t, np.zeros(3)]), R)
     what = f"robot {args.robot}, noise {args.noise_mm} mm per coordinate, seed {args.seed}"
-    if args.distances is not None:
-        if args.distances < 1 or len(theta) < 2:
-            raise ParameterError("--distances needs a positive number of pairs and at least 2 poses")
+    distances = args.distances is not None or theta_pairs is not None
+    if distances:
         if frame is not None:
             raise ParameterError("--frame-mm/--frame-deg apply to positions; distances do not depend on a frame")
-        pairs = np.array([rng.choice(len(theta), 2, replace=False) for _ in range(args.distances)])
-        sim = simulate_distances(robot, theta[pairs[:, 0]], theta[pairs[:, 1]], noise_mm=args.noise_mm,
+        if theta_pairs is None:
+            if args.distances < 1 or len(theta) < 2:
+                raise ParameterError("--distances needs a positive number of pairs and at least 2 poses")
+            pairs = np.array([rng.choice(len(theta), 2, replace=False) for _ in range(args.distances)])
+            theta_pairs = np.stack([theta[pairs[:, 0]], theta[pairs[:, 1]]], axis=1)
+            table = None
+        sim = simulate_distances(robot, theta_pairs[:, 0], theta_pairs[:, 1], noise_mm=args.noise_mm,
                                  rng=rng, outlier_fraction=args.outliers, outlier_mm=tuple(args.outlier_mm))
         m = sim.measurements
         names = DISTANCE_COLUMNS
         arrays = [*np.degrees(m.theta_a).T, *np.degrees(m.theta_b).T, m.distance]
-        table = None
     else:
         sim = simulate_positions(robot, theta, noise_mm=args.noise_mm, rng=rng,
                                  outlier_fraction=args.outliers, outlier_mm=tuple(args.outlier_mm), frame=frame)
@@ -325,7 +364,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         arrays = [*np.degrees(m.theta).T, *m.points.T]
     if not args.no_sigma and args.noise_mm > 0:
         names = names + ["sigma_mm"]
-        arrays.append(m.sigma if args.distances is None else m.distance_sigma)
+        arrays.append(m.distance_sigma if distances else m.sigma)
     cols, rows = columns_from_arrays(table, names, arrays)
     comment = f"deltacomp simulate-measurements: {what}"
     if frame is not None:
