@@ -206,10 +206,12 @@ class ErrorMap:
         }
 
 
-def _fit_rbf(X: NDArray, E: NDArray, kernel: str, smoothing: float):
+def _fit_rbf(X: NDArray, E: NDArray, kernel: str, smoothing: float, rel_var: NDArray):
+    """RBF fit with smoothing ``smoothing * rel_var`` per point (``rel_var = (sigma_i /
+    median sigma)^2``: noisier rows are followed less closely)."""
     from scipy.interpolate import RBFInterpolator
 
-    return RBFInterpolator(X, E, kernel=kernel, smoothing=smoothing, degree=_degree(kernel))
+    return RBFInterpolator(X, E, kernel=kernel, smoothing=smoothing * rel_var, degree=_degree(kernel))
 
 
 def _folds(n: int, k: int, seed: int) -> list[NDArray[np.int64]]:
@@ -217,18 +219,22 @@ def _folds(n: int, k: int, seed: int) -> list[NDArray[np.int64]]:
     return [idx[j::k] for j in range(k)]
 
 
-def _cv_rms(X: NDArray, E: NDArray, kernel: str, smoothing: float, folds: list[NDArray]) -> float:
-    sq = []
+def _cv_rms(X: NDArray, E: NDArray, kernel: str, smoothing: float, folds: list[NDArray],
+            rel_var: NDArray) -> float:
+    """Cross-validated RMS 3-D error (mm), each held-out row weighted by ``1 / rel_var``."""
+    sq, w = [], []
     for test in folds:
         train = np.setdiff1d(np.arange(len(X)), test)
         if len(train) <= _n_poly(_degree(kernel)):
             return math.inf
         try:
-            f = _fit_rbf(X[train], E[train], kernel, smoothing)
+            f = _fit_rbf(X[train], E[train], kernel, smoothing, rel_var[train])
         except (np.linalg.LinAlgError, ValueError):
             return math.inf
         sq.append(np.sum((f(X[test]) - E[test]) ** 2, axis=-1))
-    return float(np.sqrt(np.mean(np.concatenate(sq))))
+        w.append(1.0 / rel_var[test])
+    sq_all, w_all = np.concatenate(sq), np.concatenate(w)
+    return float(np.sqrt(np.sum(w_all * sq_all) / np.sum(w_all)))
 
 
 def build_error_map(
@@ -258,6 +264,13 @@ def build_error_map(
         centroid) so that the smoothing does not depend on the workspace size.
     folds : int
         Folds of the cross-validation that picks the settings and gives ``cv_rms_mm``.
+
+    Notes
+    -----
+    The rows' ``sigma_mm`` weight the map: row ``i`` gets the smoothing
+    ``smoothing * (sigma_i / median sigma)^2`` (a noisier row is followed less closely) and the
+    weight ``(median sigma / sigma_i)^2`` in the cross-validated RMS. With equal sigmas (or none)
+    every row counts the same.
     """
     if measurements.n_positions == 0:
         raise MeasurementError("the error map needs position rows (commanded angles and measured positions)")
@@ -271,6 +284,8 @@ def build_error_map(
         )
     Q = fw.points
     E = measurements.points - Q
+    sig = measurements.sigma
+    rel_var = (sig / np.median(sig)) ** 2
     centre = Q.mean(axis=0)
     length = float(np.sqrt(np.mean(np.sum((Q - centre) ** 2, axis=-1)))) or 1.0
     X = (Q - centre) / length
@@ -292,13 +307,13 @@ def build_error_map(
         fl = _folds(n, k_folds, seed) if k_folds >= 2 else []
         for kname in kernels:
             for s in smooths:
-                table.append((kname, s, _cv_rms(X, E, kname, s, fl) if fl else math.nan))
+                table.append((kname, s, _cv_rms(X, E, kname, s, fl, rel_var) if fl else math.nan))
         best = min(table, key=lambda t: (t[2] if not math.isnan(t[2]) else math.inf))
     else:
         best = (kernels[0], smooths[0], math.nan)
     if not math.isfinite(best[2]) and len(table) > 1:
         raise MeasurementError(f"no interpolator setting could be fitted to {n} position rows")
-    interp = _fit_rbf(X, E, best[0], best[1])
+    interp = _fit_rbf(X, E, best[0], best[1], rel_var)
     return ErrorMap(
         robot=nominal, points_mm=Q, errors_mm=E, kernel=best[0], smoothing=best[1],
         cv_rms_mm=best[2], cv_table=tuple(table), _centre=centre, _length=length, _interp=interp,
