@@ -29,6 +29,16 @@ def random_robot(rng: np.random.Generator, scale: float = 0.02) -> dc.DeltaRobot
     return dc.DeltaRobot.paper().with_errors(random_errors(rng, scale))
 
 
+def any_robot(rng: np.random.Generator) -> dc.DeltaRobot:
+    """Random geometry (not only the paper's), errors from zero to large."""
+    scale = rng.choice([0.0, 0.02, 0.5])
+    return dc.DeltaRobot(
+        r1=rng.uniform(100, 300), r2=rng.uniform(30, 150), a=rng.uniform(150, 300),
+        c=rng.uniform(350, 700), d=rng.uniform(0, 50),
+        alpha=np.radians([0, 120, 240]) + rng.uniform(-0.1, 0.1, 3),
+    ).with_errors(random_errors(rng, scale))
+
+
 def random_workspace_points(rng: np.random.Generator, n: int) -> np.ndarray:
     """Points well inside the paper robot's workspace (a cylinder below the base)."""
     r = 100.0 * np.sqrt(rng.uniform(0, 1, n))

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 import deltacomp as dc
 from deltacomp import error_models as em
 from deltacomp import kinematics as kin
-from conftest import random_errors, random_robot, random_workspace_points, seeds
+from conftest import any_robot, random_errors, random_robot, random_workspace_points, seeds
 
 numba = pytest.importorskip("numba")
 from deltacomp import _fast  # noqa: E402
@@ -96,16 +96,6 @@ def assert_forward_close(th, ch):
     assert np.all((err <= np.maximum(TOL_MM, bound))[ok])
 
 
-def any_robot(rng: np.random.Generator) -> dc.DeltaRobot:
-    """Random geometry (not only the paper's), errors from zero to large."""
-    scale = rng.choice([0.0, 0.02, 0.5])
-    return dc.DeltaRobot(
-        r1=rng.uniform(100, 300), r2=rng.uniform(30, 150), a=rng.uniform(150, 300),
-        c=rng.uniform(350, 700), d=rng.uniform(0, 50),
-        alpha=np.radians([0, 120, 240]) + rng.uniform(-0.1, 0.1, 3),
-    ).with_errors(random_errors(rng, scale))
-
-
 def mixed_points(rng: np.random.Generator, n: int) -> np.ndarray:
     """Workspace points, points in a wide box (many unreachable for each reason) and NaN."""
     p = np.concatenate([random_workspace_points(rng, n),
@@ -151,12 +141,12 @@ def test_reason_codes_all_present(paper):
                     [np.nan, 0, 0]], float)
     res = paper.solve_inverse(pts)
     assert_same_inverse(res, kin._reference_solve_inverse(pts, paper.chains()))
-    assert set(np.unique(res.reason)) == {0, 1, 2, 3}
+    assert set(np.unique(res.reason)) == {0, 1, 2, 3, 5}
     short = dc.DeltaRobot(c=150.0)  # elbows 200 mm from the axis at theta = 0: arms cannot meet
     th = np.array([[0.7, 0.7, 0.7], [0.0, 0.0, 0.0], [np.nan, 0, 0], [1.2, 1.2, 1.2]])
     res = short.solve_forward(th)
     assert_same_forward(res, kin._reference_solve_forward(th, short.chains()))
-    assert res.reason.tolist()[1:3] == [1, 2]
+    assert res.reason.tolist()[1:3] == [1, 3]
 
 
 def test_degenerate_forward_reason():

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 import deltacomp as dc
 from deltacomp import kinematics as kin
-from conftest import random_robot, random_workspace_points, seeds
+from conftest import any_robot, random_robot, random_workspace_points, seeds
 
 
 @given(seeds)
@@ -76,6 +76,53 @@ def test_forward_inverse_round_trip_with_errors(seed):
     th = theta + rng.uniform(-0.05, 0.05, theta.shape)
     p = robot.forward(th)
     assert np.max(np.abs(robot.inverse(p) - th)) < 1e-10
+
+
+@given(seeds)
+def test_every_reachable_point_round_trips_on_any_robot(seed):
+    """Random geometry and errors, points in a wide box above and below the base: whatever the
+    inverse calls reachable, the forward kinematics returns (no other assembly mode passes).
+    Tolerance 1e-9 mm, or 1e-9 mm / |det| near a parallel singularity (|det| of the unit arm
+    directions; measured over 400 seeds x 2000 points: |err| |det| <= 1.3e-10 mm, and
+    |err| <= 6.6e-11 mm where |det| > 0.05)."""
+    rng = np.random.default_rng(seed)
+    robot = any_robot(rng)
+    pts = rng.uniform([-900, -1300, -900], [900, 600, 900], (400, 3))
+    res = robot.solve_inverse(pts)
+    ok = res.reachable
+    assert (res.reason[~ok] != 0).any(axis=-1).all()
+    fw = robot.solve_forward(res.theta[ok])
+    assert fw.reachable.all()
+    err = np.max(np.abs(fw.points - pts[ok]), axis=-1, initial=0.0)
+    par = kin.conditioning(pts[ok], res.theta[ok], robot.chains()).parallel
+    assert np.all(err <= np.maximum(1e-9, 1e-9 / par))
+
+
+def test_other_assembly_mode_is_named():
+    """Points every chain reaches with the platform above the plane of the elbows: reason 4 on
+    all chains, on both backends and in the one-point kernel; before, ik returned angles that fk
+    mapped 180-700 mm away."""
+    paper = dc.DeltaRobot.paper()
+    offset = dc.DeltaRobot(r1=206.18585170089807, r2=27.31762656503323, a=281.00741878115286,
+                           c=354.2384390670251, d=146.38238496475884)
+    for robot, p in ((paper, [0.0, 300.0, 0.0]), (offset, [-39.856, -247.991, 88.039])):
+        for backend in ("numpy", None):
+            with kin.use_backend(backend):
+                res = robot.solve_inverse(np.array([p, [0.0, -500.0, 0.0]]))
+                assert res.reason[0].tolist() == [4, 4, 4] and not res.reachable[0]
+                assert np.isnan(res.theta[0]).all() and res.reachable[1]
+                with pytest.raises(dc.UnreachableError, match="the other assembly mode"):
+                    robot.inverse(p)
+                assert np.isnan(robot.inverse(p, unreachable="nan")).all()
+
+
+def test_non_finite_input_is_named(paper):
+    for backend in ("numpy", None):
+        with kin.use_backend(backend):
+            with pytest.raises(dc.UnreachableError, match="not finite"):
+                paper.inverse([np.nan, -500.0, 0.0])
+            with pytest.raises(dc.UnreachableError, match="not finite"):
+                paper.forward([np.inf, 0.5, 0.5])
 
 
 def test_passive_angles_reproduce_eq6():

@@ -64,6 +64,12 @@ __all__ = [
 from .kinematics import NPAR  # cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
 
 BLOCK = 1024  # records per work unit of the drivers
+#: Packed per-chain reason codes (3 bits each: ``c1 + 8 c2 + 64 c3``) of inverse_point and
+#: model_error, the flag model_error adds at a parallel singularity, and the packed codes of a
+#: pose in the other assembly mode (reason 4 on every chain).
+CHAIN_CODES_MASK = 511
+SINGULAR_FLAG = 512
+OTHER_MODE_FLAGS = 4 + (4 << 3) + (4 << 6)
 PARALLEL_MIN = 4096  # smaller batches run on one thread (thread start-up costs ~10 us)
 
 _OPTS = dict(cache=True, error_model="numpy", boundscheck=False, nogil=True)
@@ -198,25 +204,66 @@ def _inv_core(x, y, z, ca, sa, kr, a, c, D, aa, cc, sign):
     code = 3 if q < -1.0 else code
     code = 3 if rr == 0.0 else code
     code = 1 if not (abs(s3) <= 1.0) else code
+    code = 5 if not (abs(x) < math.inf and abs(y) < math.inf and abs(z) < math.inf) else code
     return C, S, k0, ty, s3, code
 
 
 @njit(inline="always", **_OPTS)
-def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
-    """One chain of the inverse: (theta commanded, theta2, theta3, reason code)."""
+def _inv_chain_full(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
+    """One chain of the inverse: (theta commanded, theta2, theta3, reason code, cos and sin of
+    the actual arm angle)."""
     C, S, k0, ty, s3, code = _inv_core(x, y, z, ca, sa, kr, a, c, D, aa, cc, sign)
     th1 = atan2(S, C)
     th2 = atan2(-ty - a * S, k0 - a * C)
     th3 = atan2(s3, math.sqrt((1.0 - s3) * (1.0 + s3)))
     ok = code == 0
     nan = math.nan
-    return (th1 - dth) if ok else nan, th2 if ok else nan, th3 if ok else nan, code
+    return (th1 - dth) if ok else nan, th2 if ok else nan, th3 if ok else nan, code, C, S
+
+
+@njit(inline="always", **_OPTS)
+def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
+    """One chain of the inverse: (theta commanded, theta2, theta3, reason code)."""
+    t1, t2, t3, code, _c, _s = _inv_chain_full(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign)
+    return t1, t2, t3, code
+
+
+@njit(inline="always", **_OPTS)
+def _other_mode(x, y, z, u1x, u1y, u1z, u2x, u2y, u2z, u3x, u3y, u3z, c1):
+    """Whether the tool (x, y, z), with ``u_i`` = tool minus elbow centre of chain i (the
+    centres shifted by D, as in :func:`_spheres`), lies above the plane of the three centres by
+    more than ``1e-10 c1``: the other assembly mode, which the forward kinematics (working mode,
+    below that plane) does not return. Same formula as ``kinematics._other_assembly_mode``."""
+    e2x = u1x - u2x
+    e2y = u1y - u2y
+    e2z = u1z - u2z
+    e3x = u1x - u3x
+    e3y = u1y - u3y
+    e3z = u1z - u3z
+    nx = e2y * e3z - e2z * e3y
+    ny = e2z * e3x - e2x * e3z
+    nz = e2x * e3y - e2y * e3x
+    w = u1x * nx + u1y * ny + u1z * nz
+    tol = 1e-10 * c1
+    return (w * ny > 0.0) and (w * w > (tol * tol) * (nx * nx + ny * ny + nz * nz))
+
+
+@njit(inline="always", **_OPTS)
+def _mode_from_cs(x, y, z, C1, S1, C2, S2, C3, S3, Q, qo):
+    """:func:`_other_mode` from cos/sin of the three actual arm angles of table ``Q`` at ``qo``."""
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    s1x, s1y, s1z = _elbow_cs(C1, S1, Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 6])
+    s2x, s2y, s2z = _elbow_cs(C2, S2, Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 6])
+    s3x, s3y, s3z = _elbow_cs(C3, S3, Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 6])
+    return _other_mode(x, y, z, x - s1x, y - s1y, z - s1z, x - s2x, y - s2y, z - s2z,
+                       x - s3x, y - s3y, z - s3z, Q[qo + 4])
 
 
 @njit(**_OPTS)
 def _inv_chain_q(x, y, z, Q, qo, sign):
-    return _inv_chain(x, y, z, Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 4], Q[qo + 5],
-                      Q[qo + 6], Q[qo + 7], Q[qo + 8], sign)
+    return _inv_chain_full(x, y, z, Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 4], Q[qo + 5],
+                           Q[qo + 6], Q[qo + 7], Q[qo + 8], sign)
 
 
 @njit(inline="always", **_OPTS)
@@ -247,7 +294,9 @@ def _fwd_point(t1, t2, t3,
     s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
     s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
     s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
-    return _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s)
+    px, py, pz, code = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s)
+    finite = abs(t1) < math.inf and abs(t2) < math.inf and abs(t3) < math.inf
+    return px, py, pz, code if finite else 3
 
 
 @njit(inline="always", **_OPTS)
@@ -326,30 +375,37 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
     if qB != 0:  # parameters change along the block (one robot per point): scalar path
         for i in range(m):
             po = ia * pA + (b0 + i) * pB
+            x, y, z = P[po], P[po + 1], P[po + 2]
+            q = qo + i * qB
             allok = True
+            cs = np.empty(6)
             for k in range(3):
-                t, t2, t3, code = _inv_chain_q(P[po], P[po + 1], P[po + 2], Q,
-                                               qo + i * qB + k * NPAR, sign)
+                t, t2, t3, code, C, S = _inv_chain_q(x, y, z, Q, q + k * NPAR, sign)
                 o = 3 * (o0 + i) + k
                 th1[o] = t
                 th2[o] = t2
                 th3[o] = t3
                 reason[o] = code
+                cs[2 * k] = C
+                cs[2 * k + 1] = S
                 allok = allok and code == 0
+            if allok and _mode_from_cs(x, y, z, cs[0], cs[1], cs[2], cs[3], cs[4], cs[5], Q, q):
+                _mark_other_mode(3 * (o0 + i), th1, th2, th3, reason)
+                allok = False
             reach[o0 + i] = allok
         return
-    buf = np.empty((6, BLOCK))
+    buf = np.empty((12, BLOCK))
     code = np.empty(BLOCK, dtype=np.int8)
+    allc = np.zeros(BLOCK, dtype=np.int8)
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
     X, Y, Z, O1, O2, O3 = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
-    for i in range(m):
-        reach[o0 + i] = True
     for k in range(3):
         ko = qo + k * NPAR
         ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
         dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
+        CC, SS = buf[6 + 2 * k], buf[7 + 2 * k]
         for i in range(m):  # vectorised
-            O1[i], O2[i], O3[i], code[i] = _inv_chain(
+            O1[i], O2[i], O3[i], code[i], CC[i], SS[i] = _inv_chain_full(
                 X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc, sign)
         for i in range(m):
             o = 3 * (o0 + i) + k
@@ -357,8 +413,28 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
             th2[o] = O2[i]
             th3[o] = O3[i]
             reason[o] = code[i]
-            if code[i] != 0:
-                reach[o0 + i] = False
+            allc[i] |= code[i]
+    # the assembly mode of the reachable poses (vectorised), then the rare ones marked
+    W = buf[3]
+    for i in range(m):
+        W[i] = 1.0 if _mode_from_cs(X[i], Y[i], Z[i], buf[6, i], buf[7, i], buf[8, i], buf[9, i],
+                                    buf[10, i], buf[11, i], Q, qo) else 0.0
+    for i in range(m):
+        ok = allc[i] == 0
+        if ok and W[i] != 0.0:
+            _mark_other_mode(3 * (o0 + i), th1, th2, th3, reason)
+            ok = False
+        reach[o0 + i] = ok
+
+
+@njit(inline="always", **_OPTS)
+def _mark_other_mode(o, th1, th2, th3, reason):
+    """Reason 4 (the other assembly mode) and NaN angles for the three chains at ``o``."""
+    for k in range(3):
+        th1[o + k] = math.nan
+        th2[o + k] = math.nan
+        th3[o + k] = math.nan
+        reason[o + k] = 4
 
 
 @njit(**_OPTS)
@@ -596,13 +672,16 @@ def solve_forward(theta, table):
 def inverse_point(x, y, z, Q, sign, out):
     """Inverse of one point on the robot of the flat table ``Q (3 * NPAR,)``: writes the three
     commanded angles into ``out (3,)`` (NaN where unreachable) and returns the three reason codes
-    packed as ``c1 + 4 c2 + 16 c3`` (0: reachable)."""
-    packed = 0
-    for k in range(3):
-        t, _, _, code = _inv_chain_q(x, y, z, Q, k * NPAR, sign)
-        out[k] = t
-        packed += code << (2 * k)
-    return packed
+    packed as ``c1 + 8 c2 + 64 c3`` (0: reachable)."""
+    t1, _, _, k1, C1, S1 = _inv_chain_q(x, y, z, Q, 0, sign)
+    t2, _, _, k2, C2, S2 = _inv_chain_q(x, y, z, Q, NPAR, sign)
+    t3, _, _, k3, C3, S3 = _inv_chain_q(x, y, z, Q, 2 * NPAR, sign)
+    packed = k1 + (k2 << 3) + (k3 << 6)
+    other = packed == 0 and _mode_from_cs(x, y, z, C1, S1, C2, S2, C3, S3, Q, 0)
+    out[0] = math.nan if other else t1  # t_k is NaN already where chain k fails
+    out[1] = math.nan if other else t2
+    out[2] = math.nan if other else t3
+    return OTHER_MODE_FLAGS if other else packed
 
 
 @njit(**_OPTS)
@@ -722,12 +801,17 @@ def _model_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc,
                  e_dr1, e_dr2, e_da, e_dc, e_dal, e_dth, e_re, e_rho, e_dd, model):
     """One chain's share of the position error at the nominal inverse of (x, y, z).
 
-    model 1 (``paper``, eqs. 7-12 of the chain): returns (dx, dy, dz, 0, 0, code).
+    model 1 (``paper``, eqs. 7-12 of the chain): returns (dx, dy, dz, 0, 0, code, ux, uy, uz).
     model 0 (``linear``): returns the row ``2 u_i`` of ``J_P``, ``r_i = sum_s g_s,i e_s,i`` and
-    ``|u_i|`` as (mx, my, mz, r_i, |u_i|, code); :func:`_model_solve` finishes."""
+    ``|u_i|`` as (mx, my, mz, r_i, |u_i|, code, ux, uy, uz); :func:`_model_solve` finishes.
+    ``u_i`` is the tool minus the chain's elbow centre (for the assembly-mode test)."""
     t1, t2, t3, code = _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, -1.0)
     ok = code == 0
     s1, c1 = sincos(t1 if ok else 0.0)
+    xl = a * c1 - kr
+    ux = x - xl * ca
+    uy = y - (-a * s1 - D)
+    uz = z - (-xl * sa)
     if model == 1:
         s2, c2 = sincos(t2 if ok else 0.0)
         s3, c3 = sincos(t3 if ok else 0.0)
@@ -740,11 +824,7 @@ def _model_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc,
         dy = -s1 * (e_da + e_re) - s2 * c3 * (e_dc + e_rho) - a * c1 * e_dth
         dz = (-sa * e_dr1 + sa * e_dr2 - c1 * sa * (e_da + e_re) + lz * (e_dc + e_rho)
               + az_ * e_dal + a * s1 * sa * e_dth)
-        return dx, dy, dz, 0.0, 0.0, code
-    xl = a * c1 - kr
-    ux = x - xl * ca
-    uy = y - (-a * s1 - D)
-    uz = z - (-xl * sa)
+        return dx, dy, dz, 0.0, 0.0, code, ux, uy, uz
     radial = ux * ca - uz * sa
     dxl = -a * s1
     g_arm = -2.0 * (radial * c1 - uy * s1)
@@ -753,7 +833,7 @@ def _model_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc,
     g_dth = -2.0 * ((ux * (dxl * ca) + uy * (-a * c1)) + uz * (-dxl * sa))
     ri = (-2.0 * radial * (e_dr1 - e_dr2) + g_arm * (e_da + e_re) + g_c * (e_dc + e_rho)
           + g_dal * e_dal + g_dth * e_dth + 2.0 * uy * e_dd)
-    return 2.0 * ux, 2.0 * uy, 2.0 * uz, ri, math.sqrt(ux * ux + uy * uy + uz * uz), code
+    return 2.0 * ux, 2.0 * uy, 2.0 * uz, ri, math.sqrt(ux * ux + uy * uy + uz * uz), code, ux, uy, uz
 
 
 @njit(inline="always", **_OPTS)
@@ -774,7 +854,7 @@ def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
     ia, b0, m = _block_range(blk, nb, B)
     o0 = ia * B + b0
     qo = ia * qA + b0 * qB  # qB == 0: one nominal robot (model_error checks)
-    buf = np.empty((3 + 15, BLOCK))
+    buf = np.empty((3 + 15 + 9, BLOCK))
     fl = np.zeros(BLOCK, dtype=np.int64)
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
     X, Y, Z = buf[0], buf[1], buf[2]
@@ -787,19 +867,25 @@ def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
         e5, e6, e7, e8 = e[12 + k], e[15 + k], e[18 + k], e[21 + k]
         V0, V1, V2 = buf[3 + 5 * k], buf[4 + 5 * k], buf[5 + 5 * k]
         V3, V4 = buf[6 + 5 * k], buf[7 + 5 * k]
-        sh = 2 * k
+        UX, UY, UZ = buf[18 + 3 * k], buf[19 + 3 * k], buf[20 + 3 * k]
+        sh = 3 * k
         if model == 1:
             for i in range(m):  # vectorised
-                V0[i], V1[i], V2[i], _r, _s, code = _model_chain(
+                V0[i], V1[i], V2[i], _r, _s, code, UX[i], UY[i], UZ[i] = _model_chain(
                     X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc,
                     e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 1)
                 fl[i] += code << sh
         else:
             for i in range(m):  # vectorised
-                V0[i], V1[i], V2[i], V3[i], V4[i], code = _model_chain(
+                V0[i], V1[i], V2[i], V3[i], V4[i], code, UX[i], UY[i], UZ[i] = _model_chain(
                     X[i], Y[i], Z[i], ca, sa, kr, a, c, dth, D, aa, cc,
                     e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 0)
                 fl[i] += code << sh
+    c1 = Q[qo + 4]
+    for i in range(m):  # vectorised: the nominal pose in the other assembly mode
+        other = _other_mode(X[i], Y[i], Z[i], buf[18, i], buf[19, i], buf[20, i], buf[21, i],
+                            buf[22, i], buf[23, i], buf[24, i], buf[25, i], buf[26, i], c1)
+        fl[i] = OTHER_MODE_FLAGS if (fl[i] == 0 and other) else fl[i]
     for i in range(m):
         if model == 1:
             dx = buf[3, i] + buf[8, i] + buf[13, i]
@@ -811,9 +897,9 @@ def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
                 buf[3, i], buf[4, i], buf[5, i], buf[6, i], buf[8, i], buf[9, i], buf[10, i],
                 buf[11, i], buf[13, i], buf[14, i], buf[15, i], buf[16, i],
                 8.0 * buf[7, i] * buf[12, i] * buf[17, i])
-            f = fl[i] + (64 if sing else 0)
+            f = fl[i] + (SINGULAR_FLAG if sing else 0)
         o = o0 + i
-        ok = (f & 63) == 0
+        ok = (f & CHAIN_CODES_MASK) == 0
         out[3 * o] = dx if ok else math.nan
         out[3 * o + 1] = dy if ok else math.nan
         out[3 * o + 2] = dz if ok else math.nan
@@ -828,8 +914,9 @@ def _model_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
 
 def model_error(points, table, errors, model):
     """``dP`` of the ``'linear'`` or ``'paper'`` model at ``points`` for the nominal ``table``
-    and the 25 ``errors``: returns dP (out + (3,)) and flags (out, int: packed nominal-inverse
-    reason codes, +64 if parallel-singular); dP is NaN where the point is unreachable."""
+    and the 25 ``errors``: returns dP (out + (3,)) and flags (out, int: the nominal inverse's
+    reason codes packed as ``c1 + 8 c2 + 64 c3`` (:data:`CHAIN_CODES_MASK`), plus
+    :data:`SINGULAR_FLAG` if parallel-singular); dP is NaN where the point is unreachable."""
     if np.shape(table) != (3, NPAR):
         raise ValueError(f"model_error: expected one robot's table (3, {NPAR}), got {np.shape(table)}")
     out, A, B, st, (P, Q) = _prepare([(points, 1), (table, 2)])

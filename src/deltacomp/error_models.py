@@ -275,7 +275,8 @@ def position_error(
         nominal = robot.nominal()
         dP, flags = fast.model_error(as_batch3(points, "points"), param_table(nominal.chains()),
                                      robot.errors.as_vector(), model)
-        singular_reachable = (flags & 64).astype(bool) & ((flags & 63) == 0)
+        reachable = (flags & fast.CHAIN_CODES_MASK) == 0
+        singular_reachable = (flags & fast.SINGULAR_FLAG).astype(bool) & reachable
         if not singular_reachable.any() and (unreachable == "nan" or not flags.any()):
             return dP
     if model in LINEAR_MODELS:

@@ -87,12 +87,16 @@ REASONS = {
     "from the plane of the driving arm)",
     2: "too far: the elbow circle and the driven-arm sphere do not meet (distance > a + c cos th3)",
     3: "too close: the elbow circle and the driven-arm sphere do not meet (distance < |a - c cos th3|)",
+    4: "the other assembly mode: the platform would be above the plane of the elbows (the "
+    "working mode's forward kinematics puts the tool elsewhere)",
+    5: "the point is not finite (NaN or inf)",
 }
 #: Reason codes of forward results.
 FORWARD_REASONS = {
     0: "reachable",
     1: "the three driven arms cannot meet (no common point of the spheres)",
     2: "degenerate: the three elbow centres are collinear",
+    3: "the angles are not finite (NaN or inf)",
 }
 _BRANCHES = {"outward": -1.0, "inward": 1.0}
 
@@ -449,9 +453,17 @@ def _reference_solve_inverse(
     reason[lateral_ok & ~(q <= 1.0) & ~(q < -1.0)] = 2  # q > 1 or NaN (rr == 0 is "too close")
     reason[lateral_ok & (q < -1.0)] = 3
     reason[lateral_ok & (rr == 0.0)] = 3
+    reason[np.broadcast_to(~np.isfinite(p).all(axis=-1, keepdims=True), reason.shape)] = 5
     ok = reason == 0
     nan = np.nan
     theta = np.where(ok, th_act - chains.dtheta, nan)
+    all_ok = ok.all(axis=-1)
+    if all_ok.any():
+        other = all_ok & _other_assembly_mode(
+            np.where(all_ok[..., None], p, 0.0), np.where(all_ok[..., None], theta, 0.0), chains)
+        reason[other] = 4
+        ok = reason == 0
+        theta = np.where(ok, theta, nan)
     return InverseResult(
         theta=theta,
         theta2=np.where(ok, th2, nan),
@@ -459,6 +471,21 @@ def _reference_solve_inverse(
         reachable=ok.all(axis=-1),
         reason=reason,
     )
+
+
+def _other_assembly_mode(points, theta, chains: ChainArrays) -> NDArray[np.bool_]:
+    """Whether the tool at ``points (..., 3)`` mm with the driving angles ``theta (..., 3)`` rad
+    lies above the plane of the three elbow centres (shifted by D, as the forward kinematics
+    uses them) by more than ``1e-10 c_1``: the other assembly mode, which :func:`solve_forward`
+    (the working mode, below that plane) does not return. The formula of ``_fast._other_mode``."""
+    u = loop_vectors(points, theta, chains)
+    e2 = u[..., 0, :] - u[..., 1, :]
+    e3 = u[..., 0, :] - u[..., 2, :]
+    n = np.cross(e2, e3)
+    w = np.einsum("...k,...k->...", u[..., 0, :], n)
+    tol = 1e-10 * np.broadcast_to(chains.c, u.shape[:-1])[..., 0]
+    with np.errstate(invalid="ignore"):
+        return (w * n[..., 1] > 0.0) & (w * w > (tol * tol) * np.einsum("...k,...k->...", n, n))
 
 
 def inverse(
@@ -485,8 +512,9 @@ def elbow_centres(theta: ArrayLike, chains: ChainArrays) -> NDArray[np.float64]:
     """
     th = as_batch3(theta, "theta") + chains.dtheta
     a = chains.a
-    xl = chains.r1 - chains.r2 + a * np.cos(th)
-    yl = -a * np.sin(th) - chains.D
+    with np.errstate(invalid="ignore"):  # inf angles: NaN centres, reason 3 of the forward
+        xl = chains.r1 - chains.r2 + a * np.cos(th)
+        yl = -a * np.sin(th) - chains.D
     ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
     return np.stack(np.broadcast_arrays(xl * ca, yl, -xl * sa), axis=-1)
 
@@ -586,6 +614,7 @@ def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardRe
     reason = np.zeros(det.shape, dtype=np.int8)
     reason[miss | ~np.isfinite(rem)] = 1
     reason[degenerate] = 2
+    reason[~np.isfinite(np.broadcast_to(np.asarray(theta, dtype=float), S.shape[:-1])).all(axis=-1)] = 3
     ok = reason == 0
     return ForwardResult(points=np.where(ok[..., None], P, np.nan), reachable=ok, reason=reason)
 
