@@ -123,6 +123,8 @@ def test_unreachable_rows_no_output(tmp_path, capsys, cmd):
     cap = capsys.readouterr()
     assert "2 of 3 row(s) unreachable" in cap.err
     assert "data row 2" in cap.err and "data row 3" in cap.err and "chain" in cap.err and "900" in cap.err
+    # only commands that have --allow-unreachable suggest it
+    assert ("--allow-unreachable" in cap.err) == (cmd != "sources")
     assert cap.out == ""
     assert out.read_text() == "keep me" and not list(tmp_path.glob(".out.csv.*"))
 

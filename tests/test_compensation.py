@@ -387,3 +387,21 @@ def test_compiled_direct_path_matches_numpy_route():
         assert np.array_equal(np.isnan(a), np.isnan(b)), f
         assert np.allclose(a, b, rtol=0, atol=1e-9, equal_nan=True), f
     assert np.nanmax(np.abs(fast.residual)) < 1e-9
+
+
+def test_direct_reports_a_residual_above_tol():
+    """'direct' is exact up to rounding; a tolerance below that is reported as not converged
+    (reason 1, the angles kept), on both backends, not passed on as converged."""
+    from deltacomp import kinematics
+
+    robot = dc.DeltaRobot.paper_table2()
+    pts = dc.paper_trajectory(dc.paper_times())[:5]
+    for backend in ("numpy", None):
+        with kinematics.use_backend(backend):
+            ok = compensate(robot, pts, "direct")
+            assert ok.converged.all() and (np.linalg.norm(ok.residual, axis=-1) < 1e-9).all()
+            tight = compensate(robot, pts, "direct", tol=1e-300, on_failure="report")
+            assert (tight.reason == 1).all() and not tight.converged.any()
+            assert np.allclose(tight.theta, ok.theta, atol=0) and np.isfinite(tight.residual).all()
+            with pytest.raises(dc.DeltaCompError, match="did not converge"):
+                compensate(robot, pts, "direct", tol=1e-300)

@@ -318,6 +318,8 @@ def compensate(
         iterations[reason == 0] = 1
         target = nominal.solve_forward(np.where((reason == 0)[:, None], theta, 0.0)).points
         target[reason != 0] = np.nan
+        # the actual inverse is exact up to rounding; a residual >= tol is reported, not passed
+        reason[(reason == 0) & ~(np.linalg.norm(residual, axis=-1) < tol)] = 1
     else:
         pred = _model_predictor(robot, name) if isinstance(predictor, str) else predictor
         Q = Pf.copy()
@@ -451,6 +453,8 @@ def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
     ok = ok_n & ok_a & ok_f
     reason = np.where(ok_n, np.where(ok, 0, 5), 2).astype(np.int8)
     bad = ~ok
+    resid_norm = np.linalg.norm(reached - Pf, axis=-1)
+    reason[ok & ~(resid_norm < tol)] = 1  # reported like the scheme's "did not converge"
     th[bad] = np.nan
     target, _, _ = fast.solve_forward(th, qn)
     reached -= Pf
@@ -465,7 +469,7 @@ def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
         error_before=before.reshape(s3),
         residual=reached.reshape(s3),
         iterations=ok.astype(np.int64).reshape(shape),
-        converged=ok.reshape(shape),
+        converged=(reason == 0).reshape(shape),
         reason=reason.reshape(shape),
         predictor="direct",
         tol=tol,

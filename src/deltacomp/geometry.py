@@ -423,6 +423,11 @@ class DeltaRobot:
                 name = key[:-3]
                 if key in geom:
                     kw[name] = _finite(f"[geometry] {key}", geom[key])
+                    if name != "d" and not kw[name] > 0:
+                        raise fail(f"[geometry] {key}: length must be positive, got {kw[name]}")
+                    if name == "d" and kw[name] < 0:
+                        raise fail(f"[geometry] {key}: tool offset below the platform must be >= 0, "
+                                   f"got {kw[name]}")
                 else:
                     kw[name] = _PAPER_GEOMETRY[name]
             if "alpha_deg" in geom and "alpha_rad" in geom:

@@ -45,13 +45,18 @@ def read_angles(path: str) -> tuple[CsvTable, NDArray[np.float64]]:
     return table, np.radians(table.floats(THETA_COLUMNS))
 
 
+ALLOW_UNREACHABLE_HINT = "--allow-unreachable writes NaN and a 'reachable' column"
+
+
 def unreachable_rows_error(
     table: CsvTable, bad: NDArray[np.bool_], values: NDArray, reason: NDArray, *, what: str,
-    limit: int = 5
+    limit: int = 5, hint: str | None = ALLOW_UNREACHABLE_HINT
 ) -> UnreachableError:
     """An :class:`UnreachableError` naming the first data rows of ``table`` that fail.
 
-    ``reason`` is (n, 3) per-chain codes (inverse) or (n,) codes (forward).
+    ``reason`` is (n, 3) per-chain codes (inverse) or (n,) codes (forward); ``hint`` (if any)
+    follows "no output written" (only commands that have ``--allow-unreachable`` give the
+    default one).
     """
     rows = np.flatnonzero(bad)
     parts, chains, reasons = [], [], []
@@ -68,6 +73,6 @@ def unreachable_rows_error(
         parts.append(f"{table.where(int(r))}: {what} ({v}): {why}")
     msg = f"{len(rows)} of {len(table)} row(s) unreachable" + (
         f" (first {limit} listed)" if len(rows) > limit else ""
-    ) + ":\n  " + "\n  ".join(parts) + "\n(no output written; --allow-unreachable writes NaN and a 'reachable' column)"
+    ) + ":\n  " + "\n  ".join(parts) + f"\n(no output written{'; ' + hint if hint else ''})"
     return UnreachableError(msg, indices=[(int(r),) for r in rows[:limit]], chains=chains,
                             reasons=reasons, count=len(rows))

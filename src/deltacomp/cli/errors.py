@@ -27,7 +27,14 @@ from ..exceptions import DeltaCompError, SingularPoseError
 from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot
 from ..io import CsvTable, columns_from_arrays, write_csv
 from ..sensitivity import EXACT_METHODS, check_source, clearance_worst_case, rank_sources
-from ._common import add_io_options, add_robot_option, read_points, robot_from_args, unreachable_rows_error
+from ._common import (
+    ALLOW_UNREACHABLE_HINT,
+    add_io_options,
+    add_robot_option,
+    read_points,
+    robot_from_args,
+    unreachable_rows_error,
+)
 
 DEFAULT_ROBOT = "paper-table2"
 _ROBOT_NOTE = (
@@ -105,7 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="on", metavar="|".join(EXACT_METHODS),
                    help="exact model only: one-at-a-time contribution, on or off (default on)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.set_defaults(func=run_sources, allow_unreachable=False)
+    p.set_defaults(func=run_sources, allow_unreachable=False, offers_allow_unreachable=False)
 
     p = sub.add_parser(
         "clearance",
@@ -163,15 +170,16 @@ def _reachable(robot: DeltaRobot, table: CsvTable, pts: NDArray, args, *, forwar
     """
     res = robot.nominal().solve_inverse(pts)
     ok = res.reachable
+    hint = ALLOW_UNREACHABLE_HINT if getattr(args, "offers_allow_unreachable", True) else None
     if not ok.all() and not args.allow_unreachable:
-        raise unreachable_rows_error(table, ~ok, pts, res.reason, what="point")
+        raise unreachable_rows_error(table, ~ok, pts, res.reason, what="point", hint=hint)
     if forward:
         fw = robot.solve_forward(np.where(ok[:, None], res.theta, 0.0))
         bad = ok & ~fw.reachable
         if bad.any() and not args.allow_unreachable:
             raise unreachable_rows_error(
                 table, bad, pts, fw.reason,
-                what="point (the actual robot driven by the nominal angles)")
+                what="point (the actual robot driven by the nominal angles)", hint=hint)
         ok = ok & fw.reachable
     return ok
 

@@ -217,7 +217,8 @@ def _points_from_args(args, robot):
         table, pts = read_points(args.inp)
         res = robot.nominal().solve_inverse(pts)
         if not res.reachable.all():
-            raise unreachable_rows_error(table, ~res.reachable, pts, res.reason, what="point")
+            raise unreachable_rows_error(table, ~res.reachable, pts, res.reason, what="point",
+                                         hint="remove the row(s) or use --grid for a map that skips them")
         x, xl = None, "point (row)"
         if "t_s" in table.columns:
             try:
