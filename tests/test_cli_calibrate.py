@@ -216,6 +216,23 @@ def test_usage_errors(files, tmp_path, capsys):
     assert "at least 6 poses" in capsys.readouterr().err and not (tmp_path / "p.csv").exists()
 
 
+@pytest.mark.parametrize("extra", [["--report", "DIR"], ["--plot", "p.xyz"], ["--plot", "DIR"]])
+def test_a_bad_later_output_leaves_nothing_written(files, tmp_path, capsys, extra):
+    """Every output path is checked before the first is written: a folder as --report, a plot
+    format matplotlib does not write."""
+    (tmp_path / "DIR").mkdir()
+    extra = [str(tmp_path / e) if e in ("DIR", "p.xyz") else e for e in extra]
+    out = tmp_path / "o.toml"
+    assert run("calibrate", "--in", files / "meas.csv", "--out", out, *extra) == 1
+    err = capsys.readouterr().err
+    assert "is a folder" in err or "expected a file ending in .png, .svg, .pdf" in err
+    assert "Traceback" not in err and not out.exists()
+    plan = tmp_path / "pp.csv"
+    if extra[0] == "--report":
+        assert run("calibrate", "plan", "--n", 10, "--out", plan, *extra) == 1
+        assert "is a folder" in capsys.readouterr().err and not plan.exists()
+
+
 def test_options_before_the_action_word_are_kept(tmp_path):
     """`calibrate --robot R.toml plan ...` plans for R.toml (a smaller robot: workspace radius a/2)."""
     r = tmp_path / "small.toml"

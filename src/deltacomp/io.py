@@ -202,6 +202,8 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     directory = p.parent if str(p.parent) else Path(".")
     if not directory.is_dir():
         raise InputFileError(f"{p}: the output folder {directory} does not exist")
+    if p.is_dir():
+        raise InputFileError(f"{p}: is a folder; give a file name")
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
     try:
         # mkstemp creates 0600; give the file the mode a plain open() would (0666 & ~umask)

@@ -43,6 +43,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     except BrokenPipeError:  # e.g. `deltacomp ik ... --out - | head`
         return 1
+    except OSError as exc:  # a file the checks could not foresee (permissions, disk full, ...)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"deltacomp {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"deltacomp {args.command}: interrupted", file=sys.stderr)
         return 130

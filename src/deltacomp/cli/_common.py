@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..exceptions import UnreachableError
+from ..exceptions import InputFileError, UnreachableError
 from ..geometry import BUILTIN_ROBOTS, DeltaRobot, load_robot
 from ..io import CsvTable, read_csv
 from ..kinematics import FORWARD_REASONS, describe_chain_reasons
@@ -29,6 +30,28 @@ def add_robot_option(p: argparse.ArgumentParser, default: str) -> None:
 def add_io_options(p: argparse.ArgumentParser, in_help: str, out_help: str) -> None:
     p.add_argument("--in", dest="inp", required=True, metavar="FILE.csv", help=in_help + " ('-' = stdin)")
     p.add_argument("--out", required=True, metavar="FILE.csv", help=out_help + " ('-' = stdout)")
+
+
+#: File endings ``--plot`` accepts (matplotlib writes the format the ending names).
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def check_outputs(*paths: str | Path | None, plot: str | Path | None = None) -> None:
+    """Check every output path of a command before anything is computed or written: its folder
+    exists and it is not itself a folder (``None`` and ``'-'``, standard output, pass); ``plot``
+    also needs one of :data:`PLOT_SUFFIXES`. So a bad later output never leaves the earlier
+    ones written."""
+    if plot is not None and Path(plot).suffix.lower() not in PLOT_SUFFIXES:
+        raise InputFileError(f"--plot {plot}: expected a file ending in {', '.join(PLOT_SUFFIXES)}")
+    for p in (*paths, plot):
+        if p is None or str(p) == "-":
+            continue
+        q = Path(p)
+        folder = q.parent if str(q.parent) else Path(".")
+        if not folder.is_dir():
+            raise InputFileError(f"{q}: the output folder {folder} does not exist")
+        if q.is_dir():
+            raise InputFileError(f"{q}: is a folder; give a file name")
 
 
 def robot_from_args(args: argparse.Namespace) -> DeltaRobot:

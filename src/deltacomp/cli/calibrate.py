@@ -30,7 +30,7 @@ from ..calibration import (
 )
 from ..exceptions import DeltaCompError, InputFileError, ParameterError
 from ..io import atomic_write_text, columns_from_arrays, read_csv, write_csv
-from ._common import THETA_COLUMNS, add_robot_option, robot_from_args
+from ._common import THETA_COLUMNS, add_robot_option, check_outputs, robot_from_args
 
 PAIR_COLUMNS = DISTANCE_COLUMNS[:6]  # thetaA1_deg..thetaA3_deg, thetaB1_deg..thetaB3_deg
 
@@ -172,14 +172,6 @@ def _inherit_parent_values(sub: argparse.ArgumentParser, parent: argparse.Argume
             action.default = argparse.SUPPRESS
 
 
-def _check_out_dirs(*paths: str | None) -> None:
-    for p in paths:
-        if p and p != "-":
-            d = Path(p).parent
-            if str(d) and not d.is_dir():
-                raise InputFileError(f"{p}: the output folder {d} does not exist")
-
-
 def _parse_bounds(items: list[str]) -> dict[str, tuple[float, float]]:
     out: dict[str, tuple[float, float]] = {}
     for item in items:
@@ -224,7 +216,7 @@ def run_fit(args: argparse.Namespace) -> int:
             f"the following arguments are required: {', '.join(missing)} "
             "(or use 'deltacomp calibrate plan ...' to plan poses)"
         )
-    _check_out_dirs(args.out, args.report, args.plot)
+    check_outputs(args.out, args.report, plot=args.plot)
     robot = robot_from_args(args)
     meas = read_measurements(*args.inp)
     res = calibrate(
@@ -273,7 +265,7 @@ def run_fit(args: argparse.Namespace) -> int:
 def run_plan(args: argparse.Namespace) -> int:
     if args.inp:
         raise ParameterError("--in belongs to 'calibrate' (fitting), not to 'calibrate plan'")
-    _check_out_dirs(args.out, args.report)
+    check_outputs(args.out, args.report)
     robot = robot_from_args(args)
     n = args.n if args.n is not None else (60 if args.pairs else 30)
     if n < 1:
@@ -309,7 +301,7 @@ def run_plan(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- simulate
 def run_simulate(args: argparse.Namespace) -> int:
-    _check_out_dirs(args.out)
+    check_outputs(args.out)
     robot = robot_from_args(args)
     rng = np.random.default_rng(args.seed)
     table = None

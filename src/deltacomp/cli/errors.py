@@ -31,6 +31,7 @@ from ._common import (
     ALLOW_UNREACHABLE_HINT,
     add_io_options,
     add_robot_option,
+    check_outputs,
     read_points,
     robot_from_args,
     unreachable_rows_error,
@@ -41,7 +42,6 @@ _ROBOT_NOTE = (
     f" --robot defaults to {DEFAULT_ROBOT}: the paper's robot with Table 2's errors "
     "(0.02 mm or 0.02 rad on every source)."
 )
-_PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 
 # ============================================================================ parser
@@ -147,13 +147,8 @@ def _plot_path(args: argparse.Namespace) -> Path | None:
     """The validated ``--plot`` path (checked before anything is computed or written)."""
     if not getattr(args, "plot", None):
         return None
-    p = Path(args.plot)
-    if p.suffix.lower() not in _PLOT_SUFFIXES:
-        raise DeltaCompError(f"--plot {p}: expected a file ending in {', '.join(_PLOT_SUFFIXES)}")
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.is_dir():
-        raise DeltaCompError(f"--plot {p}: the output folder {folder} does not exist")
-    return p
+    check_outputs(getattr(args, "out", None), plot=args.plot)
+    return Path(args.plot)
 
 
 def _time_axis(table: CsvTable) -> tuple[NDArray[np.float64], str]:
