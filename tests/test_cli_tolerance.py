@@ -37,7 +37,10 @@ def test_trajectory_outputs(tmp_path):
             "sources.png", "error_histogram.svg"} <= names
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
     head, rows = read(out / "points.csv")
-    assert head[:4] == ["t_s", "x_mm", "y_mm", "z_mm"]
+    # the order: input columns, then the error length's statistics, then per direction
+    assert head[:10] == ["t_s", "x_mm", "y_mm", "z_mm", "mean_mm", "std_mm", "p50_mm", "p95_mm",
+                         "p99_mm", "max_mm"]
+    assert head[10:12] == ["dx_mean_mm", "dx_std_mm"]
     for c in ["mean_mm", "std_mm", "p50_mm", "p95_mm", "p99_mm", "max_mm", "dx_mean_mm", "dx_std_mm",
               "dx_abs_p95_mm", "dz_abs_max_mm", "reliability", "reliability_lo", "reliability_hi",
               "linear_rms_mm", "linear_top_source"]:
@@ -98,6 +101,8 @@ def test_grid_accuracy_map(tmp_path):
     assert 0 < sum(reach) < 81
     i = head.index("p95_mm")
     assert all((r[i] == "nan") != ok for r, ok in zip(rows, reach))
+    n = head.index("n_ok")  # counts are integers, empty where the grid point is unreachable
+    assert all((r[n] == "100") if ok else (r[n] == "") for r, ok in zip(rows, reach))
     assert (out / "accuracy_map.png").exists()
     assert json.loads((out / "summary.json").read_text())["grid"]["reachable"] == sum(reach)
 

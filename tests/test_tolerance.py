@@ -471,6 +471,7 @@ def test_dask_local_cluster_identical(paper, traj):
                               address=cluster.scheduler_address, chunk_size=BLOCK_SIZE)
     assert got.identical(ref)
     assert got.run["scheduler"] == "dask"
+    assert got.run["workers"] == 1  # the cluster's own count, not this machine's cores
 
 
 def test_dask_unreachable_address_fails_fast(paper):

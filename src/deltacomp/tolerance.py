@@ -1242,7 +1242,9 @@ def _dask_imports():
 
 
 def _iter_dask(job: _Job, chunks, workers: int, address: str | None, timeout_s: float,
-               client=None) -> Iterator[_ChunkResult]:
+               client=None, info: dict | None = None) -> Iterator[_ChunkResult]:
+    """Chunk results computed on a Dask cluster; ``info['workers']`` gets the number of
+    workers the cluster has (for an existing cluster that is its own, not ``workers``)."""
     Client, LocalCluster = _dask_imports()
     own_client = client is None
     cluster = None
@@ -1265,7 +1267,10 @@ def _iter_dask(job: _Job, chunks, workers: int, address: str | None, timeout_s: 
             client = Client(cluster)
     try:
         jf = client.scatter(job, broadcast=True)
-        window = max(2, 2 * len(client.scheduler_info().get("workers", {})) or 2)
+        n_workers = len(client.scheduler_info().get("workers", {}))
+        if info is not None:
+            info["workers"] = n_workers
+        window = max(2, 2 * n_workers or 2)
         pending: deque = deque()
         it = iter(chunks)
         for c in it:
@@ -1444,8 +1449,9 @@ def run_monte_carlo(
     else:
         bar = Progress(n_samples * M, "deltacomp tolerance (robot-points)", enabled=bool(progress))
     acc = _Accumulator(job, chunks)
+    info = {"workers": workers}
     if scheduler == "dask":
-        results = _iter_dask(job, chunks, workers, address, dask_timeout_s, dask_client)
+        results = _iter_dask(job, chunks, workers, address, dask_timeout_s, dask_client, info)
     else:
         results = _iter_local(job, chunks, workers)
     try:
@@ -1455,7 +1461,7 @@ def run_monte_carlo(
     finally:
         bar.close()
     return _finish(acc, job, levels, confidence, tolerances, robot, {
-        "scheduler": scheduler, "workers": workers, "chunk_size": chunk_points,
+        "scheduler": scheduler, "workers": info["workers"], "chunk_size": chunk_points,
         "chunk_robots": chunks[0].n_blocks * BLOCK_SIZE, "chunk_points": chunks[0].p1 - chunks[0].p0,
         "chunks": len(chunks), "block_size": BLOCK_SIZE, "address": address,
         "elapsed_s": time.perf_counter() - t0})

@@ -246,15 +246,18 @@ def _points_from_args(args, robot):
 def _stat_columns(res, spec: bool):
     from ..tolerance import QUANTITIES
 
-    names, arrays = ["n_ok", "n_failed"], [res.n_ok, res.n_failed]
+    # the order: mean, std, percentiles, max of the error length, then per direction;
+    # the rest after them
     lv = [f"p{v:g}" for v in res.percentile_levels]
-    names += ["mean_mm", "std_mm", "rms_mm"] + [f"{p}_mm" for p in lv] + ["max_mm"]
-    arrays += [res.mean[:, 3], res.std[:, 3], res.rms] + [res.percentiles[:, 3, j] for j in range(len(lv))]
+    names = ["mean_mm", "std_mm"] + [f"{p}_mm" for p in lv] + ["max_mm"]
+    arrays = [res.mean[:, 3], res.std[:, 3]] + [res.percentiles[:, 3, j] for j in range(len(lv))]
     arrays += [res.max[:, 3]]
     for q, qn in enumerate(QUANTITIES[:3]):
         names += [f"{qn}_mean_mm", f"{qn}_std_mm"] + [f"{qn}_abs_{p}_mm" for p in lv] + [f"{qn}_abs_max_mm"]
         arrays += [res.mean[:, q], res.std[:, q]] + [res.percentiles[:, q, j] for j in range(len(lv))]
         arrays += [res.max[:, q]]
+    names += ["rms_mm", "n_ok", "n_failed"]
+    arrays += [res.rms, res.n_ok, res.n_failed]
     if spec:
         r = res.reliability
         names += ["reliability", "reliability_lo", "reliability_hi"]
@@ -360,7 +363,9 @@ def run_tolerance(args: argparse.Namespace) -> int:
             full = []
             for a in arrays:
                 a = np.asarray(a)
-                f = np.full(ok.shape, "" if a.dtype == object else np.nan, dtype=object if a.dtype == object else float)
+                # unreachable grid points: empty text, NaN numbers (counts stay integers)
+                f = np.full(ok.shape, "" if a.dtype.kind in "OiU" else np.nan,
+                            dtype=object if a.dtype.kind in "OiU" else float)
                 f[ok] = a
                 full.append(f)
             arrays = full
