@@ -45,7 +45,7 @@ def test_plan_file_and_report(files):
     assert plan["planned"]["condition_number"] < plan["random"]["condition_number"]["median"]
     assert plan["planned"]["sigma_min"] > plan["random"]["sigma_min"]["median"]
     text = (files / "poses.csv").read_text()
-    assert text.startswith("# deltacomp calibrate plan") and "random (median of 50 sets)" in text
+    assert text.startswith("pose,theta1_deg,")  # the header is the first line
 
 
 def test_loop_closes(files):
@@ -130,11 +130,11 @@ def test_pair_plan_usage_errors(tmp_path, capsys):
     assert not out.exists()
 
 
-def test_outliers_named_with_robust_loss(files, tmp_path):
+def test_outliers_named_with_robust_loss(files, tmp_path, capsys):
     m = tmp_path / "m.csv"
     assert run("simulate-measurements", "--poses", files / "poses.csv", "--outliers", 0.1, "--seed", 4,
                "--out", m) == 0
-    line = [x for x in m.read_text().splitlines() if x.startswith("# outlier data rows")][0]
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("outlier data rows")][0]
     true_rows = {int(v) for v in line.split(":")[1].split()}
     rep = tmp_path / "r.json"
     assert run("calibrate", "--in", m, "--out", tmp_path / "c.toml", "--report", rep, "--loss", "soft_l1") == 0

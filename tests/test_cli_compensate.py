@@ -110,7 +110,7 @@ def test_non_convergence_and_allow_failures(traj_csv, tmp_path, capsys):
             "--out", str(out)]
     assert main(args) == 1
     err = capsys.readouterr().err
-    assert "31 of 31 row(s) not compensated" in err and "data row 1 (line 3)" in err
+    assert "31 of 31 row(s) not compensated" in err and "data row 1 (line 2)" in err
     assert "did not converge" in err and not out.exists()
     assert main(args + ["--allow-failures"]) == 0
     head, rows = read(out)

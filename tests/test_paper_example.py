@@ -67,7 +67,7 @@ def test_default_folder_name():
 def test_appendix_a_paper_way(job):
     out, _ = job
     comments, head, a = read(out / "appendix_a.csv")
-    assert head == pe.APPENDIX_COLUMNS and a.shape == (31, 10) and comments
+    assert head == pe.APPENDIX_COLUMNS and a.shape == (31, 10) and not comments  # header first
     t = a[:, 0]
     assert np.allclose(t, np.arange(31) * 0.1, atol=1e-12)
     ideal = a[:, [3, 6, 9]]

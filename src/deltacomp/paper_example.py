@@ -636,24 +636,17 @@ def _report_html(ex: PaperExample, pngs: dict[str, bytes]) -> str:
     add(_table(["t (s)", "published after: dx", "dy", "dz", "actual robot, paper-model comp.: dx",
                 "dy", "dz", "actual robot, paper's fits: dx", "dy", "dz",
                 "actual robot, exact comp.: |d|"], rows, "small"))
-    add("<p class='small'>Files: fig6..fig11 (PNG and SVG), appendix_a.csv (the paper's way: the "
-        "paper model as the robot, compensated with it), appendix_a_exact.csv (the actual robot, "
-        "exact model), summary.json.</p></body></html>")
+    add("<p class='small'>Files: fig6..fig11 (PNG and SVG); appendix_a.csv, Appendix A computed "
+        "the paper's way: the paper's error model (eqs. 7-13) taken as the robot's behaviour, "
+        "before = ideal + dP_paper(ideal), after = Q + dP_paper(Q) with Q the target biased by the "
+        "paper's iterative scheme (section 4.2) to 1e-9 mm; appendix_a_exact.csv, the same table "
+        "for the actual robot (Table 2's errors, exact forward kinematics): before = driven with "
+        "the nominal inverse, after = driven with the exact-model compensation (to 1e-9 mm); "
+        "both for t = 0..3 s, lengths in mm; summary.json.</p></body></html>")
     return "\n".join(parts)
 
 
 # --------------------------------------------------------------------------- writing
-_APPENDIX_COMMENTS = {
-    "paper": "deltacomp paper: Appendix A computed the paper's way -- the paper's error model "
-    "(eqs. 7-13) taken as the robot's behaviour,\nbefore = ideal + dP_paper(ideal), after = Q + "
-    "dP_paper(Q) with Q the target biased by the paper's iterative scheme (section 4.2) to 1e-9 mm.\n"
-    "Robot: Shang et al. section 5 with Table 2's errors; t = 0..3 s. Lengths in mm.",
-    "exact": "deltacomp paper: Appendix A under the exact model -- the actual robot (Table 2's "
-    "errors, exact forward kinematics),\nbefore = driven with the nominal inverse, after = driven "
-    "with the exact-model compensation (iterated to 1e-9 mm). Lengths in mm.",
-}
-
-
 def _png_svg(fig) -> tuple[bytes, bytes]:
     b1, b2 = io.BytesIO(), io.BytesIO()
     fig.savefig(b1, format="png", dpi=110, bbox_inches="tight")
@@ -685,7 +678,7 @@ def write_paper_outputs(ex: PaperExample, out_dir: str | Path) -> list[Path]:
             (tmp / f"{name}.svg").write_bytes(svg)
         for kind, fname in (("paper", "appendix_a.csv"), ("exact", "appendix_a_exact.csv")):
             cols, rows = ex.appendix_table(kind)
-            write_csv(tmp / fname, cols, rows, comment=_APPENDIX_COMMENTS[kind])
+            write_csv(tmp / fname, cols, rows)  # header first; report.html says what each holds
         (tmp / "summary.json").write_text(json.dumps(ex.summary(), indent=2) + "\n", encoding="utf-8")
         (tmp / "report.html").write_text(_report_html(ex, pngs), encoding="utf-8")
         missing = [f for f in OUTPUT_FILES if not (tmp / f).is_file()]

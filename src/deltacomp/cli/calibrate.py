@@ -290,12 +290,11 @@ def run_plan(args: argparse.Namespace) -> int:
         rows = [[k + 1, *map(float, deg[k]), *map(float, plan.points[k])] for k in range(n)]
         header = ["pose", *THETA_COLUMNS, "x_nominal_mm", "y_nominal_mm", "z_nominal_mm"]
         how = "measure the tool at these commanded angles"
-    comment = f"deltacomp calibrate plan: {how}\n" + plan.summary().replace("\n  ", "\n")
     text = json.dumps(plan.to_dict(), indent=2, allow_nan=False) if args.report else None
-    write_csv(args.out, header, rows, comment=comment)
+    write_csv(args.out, header, rows)
     if text is not None:
         atomic_write_text(args.report, text + "\n")
-    _print(plan.summary(), args.out == "-")
+    _print(f"{how}:\n" + plan.summary(), args.out == "-")
     return 0
 
 
@@ -358,10 +357,11 @@ def run_simulate(args: argparse.Namespace) -> int:
         names = names + ["sigma_mm"]
         arrays.append(m.distance_sigma if distances else m.sigma)
     cols, rows = columns_from_arrays(table, names, arrays)
-    comment = f"deltacomp simulate-measurements: {what}"
+    note = f"simulated {len(rows)} {'distance' if distances else 'position'} rows: {what}"
     if frame is not None:
-        comment += f"; instrument frame {args.frame_mm or [0, 0, 0]} mm, {args.frame_deg or [0, 0, 0]} deg"
+        note += f"; instrument frame {args.frame_mm or [0, 0, 0]} mm, {args.frame_deg or [0, 0, 0]} deg"
     if sim.outlier_rows.size:
-        comment += "\noutlier data rows (1-based): " + " ".join(str(int(r) + 1) for r in sim.outlier_rows)
-    write_csv(args.out, cols, rows, comment=comment)
+        note += "\noutlier data rows (1-based): " + " ".join(str(int(r) + 1) for r in sim.outlier_rows)
+    write_csv(args.out, cols, rows)
+    _print(note, args.out == "-")
     return 0

@@ -97,9 +97,8 @@ def run_fk(args: argparse.Namespace) -> int:
 def run_trajectory(args: argparse.Namespace) -> int:
     t = paper_times(args.step_s, args.duration_s)
     p = paper_trajectory(t)
-    write_csv(args.out, ["t_s", *POINT_COLUMNS], [[float(t[k]), *map(float, p[k])] for k in range(len(t))],
-              comment="Shang et al. 2019, section 5: x = 30 sin(120 deg t), y = -500 - 20 t, "
-              "z = 30 - 30 cos(120 deg t)")
+    # Shang et al. 2019, section 5: x = 30 sin(120 deg t), y = -500 - 20 t, z = 30 - 30 cos(120 deg t)
+    write_csv(args.out, ["t_s", *POINT_COLUMNS], [[float(t[k]), *map(float, p[k])] for k in range(len(t))])
     return 0
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..exceptions import DeltaCompError
 from ..io import columns_from_arrays, write_csv
+from ..kinematics import REASONS
 from ._common import POINT_COLUMNS, add_robot_option, read_points, robot_from_args, unreachable_rows_error
 
 GRID_HELP = ("grid of points, e.g. 'plane=xz,y_mm=-500,x_mm=-150:150:31,z_mm=-150:150:31': every "
@@ -372,13 +373,9 @@ def run_tolerance(args: argparse.Namespace) -> int:
         if incols is not None:
             names, arrays = incols[0] + names, incols[1] + arrays
         cols, rows = columns_from_arrays(table, names, arrays)
-        write_csv(out.path / "points.csv", cols, rows,
-                  comment=f"deltacomp tolerance: {res.n_samples} robots sampled from {args.tolerances}, "
-                  f"seed {res.seed}; exact error model; lengths mm; *_abs_* are percentiles of |d.|")
+        write_csv(out.path / "points.csv", cols, rows)  # what it holds: summary.json, docs/tolerance.md
         scols, srows = _sources_rows(res, tol)
-        write_csv(out.path / "sources.csv", scols, srows,
-                  comment="share of the error variance per source and chain (first-order Sobol index "
-                  "from the Monte Carlo; linear_* from the linear model); sorted by share_total")
+        write_csv(out.path / "sources.csv", scols, srows)
         src = (f"file {args.inp}" if args.inp else f"trajectory {args.trajectory} step {args.step_s} s"
                if args.trajectory else f"grid {ws.grid}")
         summary = _summary(args, res, robot, tol, src)
@@ -451,12 +448,10 @@ def run_workspace(args: argparse.Namespace) -> int:
                   reason[:, 0], reason[:, 1], reason[:, 2], th[:, 0], th[:, 1], th[:, 2]]
         arrays += [getattr(ws, f).reshape(-1) for f in ("cond", "sigma_min", "sigma_max", "parallel", "serial")]
         cols, rows = columns_from_arrays(None, names, arrays)
-        write_csv(out.path / "grid.csv", cols, rows,
-                  comment="deltacomp workspace: nominal robot; reason codes per chain: 0 reachable, "
-                  "1 out of the chain's plane reach, 2 too far, 3 too close; cond = condition number "
-                  "of dT/dtheta")
+        write_csv(out.path / "grid.csv", cols, rows)
         summary = {"command": "deltacomp workspace", "robot": args.robot, "robot_file": robot.to_dict(),
-                   **ws.summary()}
+                   "reason_codes": {str(k): v for k, v in REASONS.items()},
+                   "cond": "condition number of dT/dtheta", **ws.summary()}
         _write_json(out.path / "summary.json", summary)
         if not args.no_figures:
             import matplotlib
