@@ -204,6 +204,22 @@ def test_lateral_reason(paper):
     assert res.reason[0] == 1
 
 
+def test_mask_option_returns_nan_and_the_reachable_mask(paper):
+    pts = np.array([[[0.0, -500.0, 0.0], [900.0, -500.0, 0.0]], [[0.0, 300.0, 0.0], [10.0, -480.0, 5.0]]])
+    for backend in ("numpy", None):
+        with kin.use_backend(backend):
+            theta, ok = paper.inverse(pts, unreachable="mask")
+            assert ok.tolist() == [[True, False], [False, True]] and ok.dtype == bool
+            assert np.isnan(theta[~ok]).any(axis=-1).all() and np.isfinite(theta[ok]).all()
+            p, fok = paper.forward(np.where(ok[..., None], theta, np.nan), unreachable="mask")
+            assert fok.tolist() == ok.tolist()
+            np.testing.assert_allclose(p[ok], pts[ok], atol=1e-9)
+            one, one_ok = paper.inverse(pts[0, 0], unreachable="mask")
+            assert one.shape == (3,) and bool(one_ok)
+    with pytest.raises(ValueError, match="'raise', 'nan' or 'mask'"):
+        paper.inverse(pts, unreachable="skip")
+
+
 def test_forward_unreachable():
     short = dc.DeltaRobot(c=150.0)  # elbows 346 mm apart at theta = 0, driven arms 150 mm
     th = np.array([[1.2, 1.2, 1.2], [0.0, 0.0, 0.0]])

@@ -340,8 +340,9 @@ class DeltaRobot:
         """Commanded driving angles ``theta (..., 3)`` rad that put the tool at ``points`` mm.
 
         ``unreachable='raise'`` (default) raises :class:`~deltacomp.UnreachableError` naming the
-        first unreachable indices and chains; ``'nan'`` returns NaN angles there instead (use
-        :meth:`solve_inverse` for the ``reachable`` mask).
+        first unreachable indices and chains; ``'nan'`` returns NaN angles there instead;
+        ``'mask'`` returns ``(theta, reachable)``, NaN angles and a boolean mask ``(...)`` (the
+        reasons per chain: :meth:`solve_inverse`).
         """
         from .kinematics import robot_inverse
 
@@ -354,7 +355,11 @@ class DeltaRobot:
         return robot_solve_forward(self, theta)
 
     def forward(self, theta: ArrayLike, *, unreachable: str = "raise"):
-        """Tool position ``(..., 3)`` mm of this (actual) robot for commanded ``theta (..., 3)`` rad."""
+        """Tool position ``(..., 3)`` mm of this (actual) robot for commanded ``theta (..., 3)`` rad.
+
+        ``unreachable`` as in :meth:`inverse`: ``'raise'`` (default), ``'nan'`` or ``'mask'``
+        (``(points, reachable)``).
+        """
         from .kinematics import robot_forward
 
         return robot_forward(self, theta, unreachable)

@@ -222,14 +222,17 @@ def as_batch3(x: ArrayLike, name: str) -> NDArray[np.float64]:
 
 
 def _check_unreachable(unreachable: str) -> None:
-    if unreachable not in ("raise", "nan"):
-        raise ValueError(f"unreachable: expected 'raise' or 'nan', got {unreachable!r}")
+    if unreachable not in ("raise", "nan", "mask"):
+        raise ValueError(f"unreachable: expected 'raise', 'nan' or 'mask', got {unreachable!r}")
 
 
 def _finish(res, arg, unreachable: str, attr: str):
-    """``res.<attr>`` after raising for unreachable entries if ``unreachable == 'raise'``."""
+    """``res.<attr>`` after raising for unreachable entries if ``unreachable == 'raise'``;
+    ``(res.<attr>, res.reachable)`` for ``'mask'``."""
     if unreachable == "raise":
         res.raise_if_unreachable(arg)
+    if unreachable == "mask":
+        return getattr(res, attr), res.reachable
     return getattr(res, attr)
 
 
@@ -497,7 +500,8 @@ def inverse(
 ) -> NDArray[np.float64]:
     """Commanded driving angles ``(..., 3)`` rad; see :func:`solve_inverse`.
 
-    ``unreachable='raise'`` raises :class:`UnreachableError`; ``'nan'`` leaves NaN there.
+    ``unreachable='raise'`` raises :class:`UnreachableError`; ``'nan'`` leaves NaN there;
+    ``'mask'`` returns ``(theta, reachable)`` with NaN there and the boolean mask ``(...)``.
     """
     _check_unreachable(unreachable)
     return _finish(solve_inverse(points, chains, branch=branch), points, unreachable, "theta")
