@@ -332,6 +332,7 @@ def test_compiled_exact_path_matches_numpy_loop():
         dc.paper_trajectory(dc.paper_times()),
         [[0.0, -2000.0, 0.0]],                       # outside the workspace: reason 2
         [[-200.0, -550.0, -100.0]],                  # ... for chains 2 and 3 only
+        [[0.0, 300.0, 0.0]],                         # ... in the other assembly mode only
         [[0.0, -599.9, 0.0], [0.0, -350.0, 0.0]],    # near the boundary
     ])
     fast = compensate(robot, pts, "exact", on_failure="report", max_iter=20)
@@ -341,6 +342,7 @@ def test_compiled_exact_path_matches_numpy_loop():
     finally:
         kinematics.set_backend(None)
     assert np.array_equal(fast.reason, ref.reason)
+    assert fast.reason[31:34].tolist() == [2, 2, 2]
     assert np.array_equal(fast.iterations, ref.iterations)
     for f in ("theta", "theta_nominal", "target", "error_before", "residual"):
         a, b = getattr(fast, f), getattr(ref, f)

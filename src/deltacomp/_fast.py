@@ -991,8 +991,8 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
         c1, s1, s1x, s1y, s1z, k1 = _comp_chain_q(cx, cy, cz, Qn, qn, Qa, qa, sign)
         c2, s2, s2x, s2y, s2z, k2 = _comp_chain_q(cx, cy, cz, Qn, n1, Qa, a1, sign)
         c3, s3, s3x, s3y, s3z, k3 = _comp_chain_q(cx, cy, cz, Qn, n2, Qa, a2, sign)
-        if (k1 | k2 | k3) != 0:
-            status = 1
+        if (k1 | k2 | k3) != 0 or _mode_from_cs(cx, cy, cz, c1, s1, c2, s2, c3, s3, Qn, qn):
+            status = 1  # no nominal command (a chain fails, or only the other assembly mode)
             break
         if it == 1:
             N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
@@ -1134,7 +1134,13 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             ry = py - Y[i]
             rz = pz - Z[i]
             r = math.sqrt(rx * rx + ry * ry + rz * rz)
-            bad_inv = (k1 | k2 | k3) != 0
+            # the nominal pose of the command: a chain fails, or it is the other assembly mode
+            m1x, m1y, m1z = _elbow_cs(C1, S1, nca1, nsa1, nkr1, na1, nD1)
+            m2x, m2y, m2z = _elbow_cs(C2, S2, nca2, nsa2, nkr2, na2, nD2)
+            m3x, m3y, m3z = _elbow_cs(C3, S3, nca3, nsa3, nkr3, na3, nD3)
+            other = _other_mode(cx, cy, cz, cx - m1x, cy - m1y, cz - m1z, cx - m2x, cy - m2y,
+                                cz - m2z, cx - m3x, cy - m3y, cz - m3z, nc1)
+            bad_inv = (k1 | k2 | k3) != 0 or other
             bad_fwd = kf != 0
             valid = act and not bad_inv and not bad_fwd
             first = valid and it == 1
