@@ -225,7 +225,7 @@ class WorkspaceMap:
                 "cond_median": float(np.median(fin)) if fin.size else None,
                 "cond_max": float(fin.max()) if fin.size else None,
             })
-        counts = {REASONS[c]: int((self.reason == c).any(axis=-1).sum()) for c in (1, 2, 3)}
+        counts = {REASONS[c]: int((self.reason == c).any(axis=-1).sum()) for c in sorted(REASONS) if c}
         out["unreachable_by_reason"] = counts
         return out
 
