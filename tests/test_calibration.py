@@ -311,6 +311,17 @@ def test_planned_pairs_calibrate_better_than_random_pairs(nominal):
     assert np.median(planned) <= NOISE
 
 
+def test_pairs_planned_on_a_robot_with_errors_keep_the_bar_length():
+    """Planned at an actual robot's errors, the pairs are still placed on the nominal robot
+    (what the controller commands): their nominal tool positions are the bar length apart."""
+    robot = dc.DeltaRobot.paper_table2()
+    p = cal.plan_pairs(robot, 20, length_mm=150.0, n_candidates=300, n_random=3, criterion="E")
+    np.testing.assert_allclose(p.distance_mm, 150.0, atol=1e-9)
+    np.testing.assert_allclose(robot.nominal().forward(p.theta_a), p.points_a, atol=1e-9)
+    q = cal.plan_poses(robot, 10, n_candidates=300, n_random=3)
+    np.testing.assert_allclose(robot.nominal().forward(q.theta), q.points, atol=1e-9)
+
+
 def test_pairs_need_a_bar_that_fits_and_enough_pairs(nominal):
     with pytest.raises(dc.ParameterError, match="too few well-conditioned pose pairs 400 mm apart"):
         cal.random_pairs(nominal, 10, 0, length_mm=400.0)
@@ -318,6 +329,10 @@ def test_pairs_need_a_bar_that_fits_and_enough_pairs(nominal):
         cal.random_pairs(nominal, 10, 0, length_mm=-1.0)
     with pytest.raises(dc.ParameterError, match=r"14 base parameters need at least 15 pairs \(1 equation each\)"):
         cal.plan_pairs(nominal, 14, n_candidates=200)
+    with pytest.raises(dc.ParameterError, match="400 pairs cannot be chosen from 300 candidates"):
+        cal.plan_pairs(nominal, 400, n_candidates=300)
+    with pytest.raises(dc.ParameterError, match="40 poses cannot be chosen from 30 candidates"):
+        cal.plan_poses(nominal, 40, n_candidates=30)
 
 
 def test_plan_needs_enough_poses(nominal):

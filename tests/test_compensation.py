@@ -407,3 +407,16 @@ def test_direct_reports_a_residual_above_tol():
             assert np.allclose(tight.theta, ok.theta, atol=0) and np.isfinite(tight.residual).all()
             with pytest.raises(dc.DeltaCompError, match="did not converge"):
                 compensate(robot, pts, "direct", tol=1e-300)
+
+
+def test_a_callable_named_direct_is_used_as_a_predictor():
+    """A user's predictor whose __name__ is 'direct' is their predictor, not the built-in route."""
+    robot = dc.DeltaRobot.paper_table2()
+    pts = dc.paper_trajectory(dc.paper_times())[:4]
+
+    def direct(q):
+        return np.zeros_like(q)  # "no error": the scheme stops at once with the nominal command
+
+    res = compensate(robot, pts, direct)
+    assert res.predictor == "direct" and (res.iterations == 0).all()
+    np.testing.assert_allclose(res.theta, robot.nominal().inverse(pts), atol=1e-12)

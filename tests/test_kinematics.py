@@ -116,6 +116,37 @@ def test_other_assembly_mode_is_named():
                 assert np.isnan(robot.inverse(p, unreachable="nan")).all()
 
 
+def test_base_plane_grid_is_consistent_on_both_backends(paper):
+    """On the plane y = 0 the plane of the elbows can be vertical: the working mode is fixed by
+    its orientation at home, not by "below" at each pose, so rounding cannot flip it. Every
+    accepted point round-trips; the backends give the same reasons (review: before, 109-149 of
+    the 81 x 81 grid were accepted and sent 1-700 mm away)."""
+    g = np.stack(np.meshgrid(np.linspace(-700, 700, 81), [0.0], np.linspace(-700, 700, 81)), -1)
+    g = g.reshape(-1, 3)
+    g = np.concatenate([g, [[-312.2768802533862, 1.42e-14, 8.019750918778037]]])
+    reasons = []
+    for backend in ("numpy", None):
+        with kin.use_backend(backend):
+            res = paper.solve_inverse(g)
+            ok = res.reachable
+            assert 0 < ok.sum() < len(g) and (res.reason == 4).all(axis=-1).any()
+            fw = paper.solve_forward(res.theta[ok])
+            assert fw.reachable.all() and np.abs(fw.points - g[ok]).max() < 1e-9
+            reasons.append(res.reason)
+    assert np.array_equal(*reasons)
+
+
+def test_coincident_elbow_centres_are_degenerate(paper):
+    """r1 = r2 and all arms vertical: the three sphere centres coincide and the tool may be
+    anywhere on a sphere. The forward names it (reason 2) instead of returning a point."""
+    for backend in ("numpy", None):
+        with kin.use_backend(backend):
+            res = paper.solve_forward(np.radians([90.0, 90.0, 90.0]))
+            assert res.reason.tolist() == 2 and np.isnan(res.points).all()
+            with pytest.raises(dc.UnreachableError, match="coincide"):
+                paper.forward(np.radians([90.0, 90.0, 90.0]))
+
+
 def test_non_finite_input_is_named(paper):
     for backend in ("numpy", None):
         with kin.use_backend(backend):

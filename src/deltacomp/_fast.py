@@ -229,11 +229,39 @@ def _inv_chain(x, y, z, ca, sa, kr, a, c, dth, D, aa, cc, sign):
 
 
 @njit(inline="always", **_OPTS)
-def _other_mode(x, y, z, u1x, u1y, u1z, u2x, u2y, u2z, u3x, u3y, u3z, c1):
+def _home_sign_p(ca1, sa1, kr1, a1, ca2, sa2, kr2, a2, ca3, sa3, kr3, a3):
+    """The orientation of the working assembly mode: the sign of the y component of
+    ``n = (S2 - S1) x (S3 - S1)`` at the home pose (all arm angles 0), +1 for chains ordered
+    counterclockwise seen from above (alpha = 0, 120, 240 deg). The working mode is the
+    intersection on the side of ``-sig n``: below the elbows at home, and the same mode, by
+    continuity, wherever the plane of the elbows turns (the sign of n_y per pose would flip the
+    mode where that plane is vertical). Same formula as ``kinematics._home_sign``."""
+    x1 = a1 - kr1
+    x2 = a2 - kr2
+    x3 = a3 - kr3
+    e2x = x2 * ca2 - x1 * ca1
+    e2z = -x2 * sa2 + x1 * sa1
+    e3x = x3 * ca3 - x1 * ca1
+    e3z = -x3 * sa3 + x1 * sa1
+    return -1.0 if (e2z * e3x - e2x * e3z) < 0.0 else 1.0
+
+
+@njit(inline="always", **_OPTS)
+def _home_sign(Q, qo):
+    """:func:`_home_sign_p` of the three chains of table ``Q`` at ``qo``."""
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    return _home_sign_p(Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[o2], Q[o2 + 1], Q[o2 + 2],
+                        Q[o2 + 3], Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3])
+
+
+@njit(inline="always", **_OPTS)
+def _other_mode(x, y, z, u1x, u1y, u1z, u2x, u2y, u2z, u3x, u3y, u3z, c1, sig):
     """Whether the tool (x, y, z), with ``u_i`` = tool minus elbow centre of chain i (the
-    centres shifted by D, as in :func:`_spheres`), lies above the plane of the three centres by
-    more than ``1e-10 c1``: the other assembly mode, which the forward kinematics (working mode,
-    below that plane) does not return. Same formula as ``kinematics._other_assembly_mode``."""
+    centres shifted by D, as in :func:`_spheres`), lies on the ``+sig n`` side of the plane of
+    the three centres by more than ``1e-10 c1``: the other assembly mode, which the forward
+    kinematics (working mode, see :func:`_home_sign_p`) does not return. Same formula as
+    ``kinematics._other_assembly_mode``."""
     e2x = u1x - u2x
     e2y = u1y - u2y
     e2z = u1z - u2z
@@ -245,7 +273,7 @@ def _other_mode(x, y, z, u1x, u1y, u1z, u2x, u2y, u2z, u3x, u3y, u3z, c1):
     nz = e2x * e3y - e2y * e3x
     w = u1x * nx + u1y * ny + u1z * nz
     tol = 1e-10 * c1
-    return (w * ny > 0.0) and (w * w > (tol * tol) * (nx * nx + ny * ny + nz * nz))
+    return (w * sig > 0.0) and (w * w > (tol * tol) * (nx * nx + ny * ny + nz * nz))
 
 
 @njit(inline="always", **_OPTS)
@@ -257,7 +285,7 @@ def _mode_from_cs(x, y, z, C1, S1, C2, S2, C3, S3, Q, qo):
     s2x, s2y, s2z = _elbow_cs(C2, S2, Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 6])
     s3x, s3y, s3z = _elbow_cs(C3, S3, Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 6])
     return _other_mode(x, y, z, x - s1x, y - s1y, z - s1z, x - s2x, y - s2y, z - s2z,
-                       x - s3x, y - s3y, z - s3z, Q[qo + 4])
+                       x - s3x, y - s3y, z - s3z, Q[qo + 4], _home_sign(Q, qo))
 
 
 @njit(**_OPTS)
@@ -288,21 +316,21 @@ def _elbow(th, ca, sa, kr, a, D, libm):
 def _fwd_point(t1, t2, t3,
                ca1, sa1, kr1, a1, d1, D1, c1s,
                ca2, sa2, kr2, a2, d2, D2, c2s,
-               ca3, sa3, kr3, a3, d3, D3, c3s, libm):
+               ca3, sa3, kr3, a3, d3, D3, c3s, sig, libm):
     """Forward kinematics of one pose: (x, y, z, reason code); the formulas and their order are
-    those of :func:`deltacomp.kinematics.solve_forward`."""
+    those of :func:`deltacomp.kinematics.solve_forward`; ``sig``: :func:`_home_sign_p`."""
     s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
     s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
     s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
-    px, py, pz, code = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s)
+    px, py, pz, code = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig)
     finite = abs(t1) < math.inf and abs(t2) < math.inf and abs(t3) < math.inf
     return px, py, pz, code if finite else 3
 
 
 @njit(inline="always", **_OPTS)
-def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s):
-    """The point at distance ``c_i`` (``c_is = c_i^2``) from the three sphere centres, below
-    their plane: (x, y, z, reason code)."""
+def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig):
+    """The point at distance ``c_i`` (``c_is = c_i^2``) from the three sphere centres on the
+    ``-sig n`` side of their plane (the working mode, :func:`_home_sign_p`): (x, y, z, code)."""
     e2x = s2x - s1x
     e2y = s2y - s1y
     e2z = s2z - s1z
@@ -325,10 +353,11 @@ def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s):
     hz = u * e2z + v * e3z
     rem = c1s - (hx * hx + hy * hy + hz * hz)
     s = math.sqrt((rem if rem > 0.0 else 0.0) / det)
-    s = -math.copysign(s, ny)
+    s = -sig * s
     code = 0
     code = 1 if (rem < -1e-12 * c1s or not (abs(rem) < math.inf)) else code
-    code = 2 if not (det > 1e-18 * (g22 * g33 + 1e-300)) else code
+    # degenerate: elbow centres collinear (relative test) or all within ~1e-6 c of each other
+    code = 2 if not (det > 1e-18 * (g22 * g33 + 1e-300) and det > 1e-24 * (c1s * c1s)) else code
     ok = code == 0
     nan = math.nan
     px = (s1x + hx) + s * nx
@@ -345,7 +374,7 @@ def _fwd_point_q(t1, t2, t3, Q, qo, libm):
                       Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5], Q[qo + 6], Q[qo + 8],
                       Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5], Q[o2 + 6], Q[o2 + 8],
                       Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5], Q[o3 + 6], Q[o3 + 8],
-                      libm)
+                      _home_sign(Q, qo), libm)
 
 
 # ---------------------------------------------------------------------------- block processors
@@ -469,11 +498,12 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
                                       Q[o2 + 6], Q[o2 + 8])
     ca3, sa3, kr3, a3, d3, D3, c3s = (Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5],
                                       Q[o3 + 6], Q[o3 + 8])
+    sig = _home_sign(Q, qo)
     for i in range(m):  # vectorised
         O1[i], O2[i], O3[i], code[i] = _fwd_point(
             T1[i], T2[i], T3[i],
             ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
-            ca3, sa3, kr3, a3, d3, D3, c3s, False)
+            ca3, sa3, kr3, a3, d3, D3, c3s, sig, False)
     big = False
     for i in range(m):
         o = o0 + i
@@ -882,9 +912,10 @@ def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
                     e1, e2, e3, e4, e5, e6, e7, e8, e_dd, 0)
                 fl[i] += code << sh
     c1 = Q[qo + 4]
+    sig = _home_sign(Q, qo)
     for i in range(m):  # vectorised: the nominal pose in the other assembly mode
         other = _other_mode(X[i], Y[i], Z[i], buf[18, i], buf[19, i], buf[20, i], buf[21, i],
-                            buf[22, i], buf[23, i], buf[24, i], buf[25, i], buf[26, i], c1)
+                            buf[22, i], buf[23, i], buf[24, i], buf[25, i], buf[26, i], c1, sig)
         fl[i] = OTHER_MODE_FLAGS if (fl[i] == 0 and other) else fl[i]
     for i in range(m):
         if model == 1:
@@ -982,6 +1013,7 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
     n2 = qn + 2 * NPAR
     a1 = qa + NPAR
     a2 = qa + 2 * NPAR
+    sig_a = _home_sign(Qa, qa)
     C1 = S1 = C2 = S2 = C3 = S3 = nan
     N1 = M1 = N2 = M2 = N3 = M3 = nan
     for k in range(9):
@@ -997,7 +1029,7 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
         if it == 1:
             N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
         px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
-                                  Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8])
+                                  Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8], sig_a)
         if kf != 0:
             status = 2
             break
@@ -1107,6 +1139,8 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
     ca1, sa1, kr1, a1, D1, c1s = Qa[q0], Qa[q0 + 1], Qa[q0 + 2], Qa[q0 + 3], Qa[q0 + 6], Qa[q0 + 8]
     ca2, sa2, kr2, a2, D2, c2s = Qa[q1], Qa[q1 + 1], Qa[q1 + 2], Qa[q1 + 3], Qa[q1 + 6], Qa[q1 + 8]
     ca3, sa3, kr3, a3, D3, c3s = Qa[q2], Qa[q2 + 1], Qa[q2 + 2], Qa[q2 + 3], Qa[q2 + 6], Qa[q2 + 8]
+    sig_a = _home_sign(Qa, q0)  # orientation of the working mode, actual and nominal robot
+    sig_n = _home_sign(Qn, n0)
     d1 = Qa[q0 + 5] - Qn[n0 + 5]
     d2 = Qa[q1 + 5] - Qn[n1 + 5]
     d3 = Qa[q2 + 5] - Qn[n2 + 5]
@@ -1129,7 +1163,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
                                                     naa3, ncc3, ca3, sa3, kr3, a3, D3, cd3, sd3,
                                                     sign)
             px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
-                                      c1s, c2s, c3s)
+                                      c1s, c2s, c3s, sig_a)
             rx = px - X[i]
             ry = py - Y[i]
             rz = pz - Z[i]
@@ -1139,7 +1173,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             m2x, m2y, m2z = _elbow_cs(C2, S2, nca2, nsa2, nkr2, na2, nD2)
             m3x, m3y, m3z = _elbow_cs(C3, S3, nca3, nsa3, nkr3, na3, nD3)
             other = _other_mode(cx, cy, cz, cx - m1x, cy - m1y, cz - m1z, cx - m2x, cy - m2y,
-                                cz - m2z, cx - m3x, cy - m3y, cz - m3z, nc1)
+                                cz - m2z, cx - m3x, cy - m3y, cz - m3z, nc1, sig_n)
             bad_inv = (k1 | k2 | k3) != 0 or other
             bad_fwd = kf != 0
             valid = act and not bad_inv and not bad_fwd

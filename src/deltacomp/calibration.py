@@ -1847,8 +1847,9 @@ def plan_poses(
     if criterion not in ("D", "E"):
         raise ParameterError(f"criterion: expected 'D' or 'E', got {criterion!r}")
     rng = np.random.default_rng(seed)
+    _check_plan_size(n, n_candidates, "poses")
     theta_c = random_poses(robot, n_candidates, rng, workspace, max_cond=max_cond)
-    pts_c = robot.forward(theta_c)
+    pts_c = robot.nominal().forward(theta_c)  # where the controller (nominal model) means to go
     Jc, base = _candidate_rows(robot, Measurements.from_positions(theta_c, pts_c), frame, fit, n)
 
     sel_arr = _optimal_design(Jc, n, criterion, exchange_passes)
@@ -1856,6 +1857,12 @@ def plan_poses(
     idf = identifiability(robot, Measurements.from_positions(theta, pts_c[sel_arr]), base, frame=frame)
     return PosePlan(theta=theta, points=pts_c[sel_arr],
                     **_design_stats(Jc, sel_arr, criterion, base, idf, n_random, noise_mm, rng))
+
+
+def _check_plan_size(n: int, n_candidates: int, what: str) -> None:
+    if n_candidates < n:
+        raise ParameterError(f"{n} {what} cannot be chosen from {n_candidates} candidates; give more "
+                             "candidates (--candidates) or fewer " + what)
 
 
 def _candidate_rows(robot: DeltaRobot, meas: Measurements, frame: bool, fit: str | Iterable[str] | None,
@@ -1917,8 +1924,10 @@ def plan_pairs(
     if criterion not in ("D", "E"):
         raise ParameterError(f"criterion: expected 'D' or 'E', got {criterion!r}")
     rng = np.random.default_rng(seed)
+    _check_plan_size(n, n_candidates, "pairs")
     ta, tb = random_pairs(robot, n_candidates, rng, workspace, length_mm=length_mm, max_cond=max_cond)
-    pa, pb = robot.forward(ta), robot.forward(tb)
+    nominal = robot.nominal()  # the pairs are placed (and length_mm apart) on the nominal robot
+    pa, pb = nominal.forward(ta), nominal.forward(tb)
     meas_c = Measurements.from_distances(ta, tb, np.linalg.norm(pa - pb, axis=-1))
     Jc, base = _candidate_rows(robot, meas_c, False, fit, n)
     sel = _optimal_design(Jc, n, criterion, exchange_passes)

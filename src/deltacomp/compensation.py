@@ -287,7 +287,7 @@ def compensate(
         if on_failure == "raise" and not res.converged.all():
             res.raise_if_failed()
         return res
-    if name == "direct" and _fast_kernels() is not None:
+    if name == "direct" and isinstance(predictor, str) and _fast_kernels() is not None:
         res = _direct_compiled(robot, P, tol)
         if on_failure == "raise" and not res.converged.all():
             res.raise_if_failed()
@@ -304,7 +304,7 @@ def compensate(
     reason[~inv0.reachable] = 2
     iterations = np.zeros(n, dtype=np.int64)
 
-    if name == "direct":
+    if name == "direct" and isinstance(predictor, str):
         # the exact error before, from the nominal inverse already solved above
         fw0 = robot.solve_forward(np.where(inv0.reachable[:, None], theta_nom, 0.0))
         err0 = np.where((inv0.reachable & fw0.reachable)[:, None], fw0.points - Pf, np.nan)

@@ -270,7 +270,8 @@ def build_error_map(
     The rows' ``sigma_mm`` weight the map: row ``i`` gets the smoothing
     ``smoothing * (sigma_i / median sigma)^2`` (a noisier row is followed less closely) and the
     weight ``(median sigma / sigma_i)^2`` in the cross-validated RMS. With equal sigmas (or none)
-    every row counts the same.
+    every row counts the same; with ``smoothing=0`` (exact interpolation) the sigmas only weight
+    the cross-validation.
     """
     if measurements.n_positions == 0:
         raise MeasurementError("the error map needs position rows (commanded angles and measured positions)")

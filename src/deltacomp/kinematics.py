@@ -87,15 +87,16 @@ REASONS = {
     "from the plane of the driving arm)",
     2: "too far: the elbow circle and the driven-arm sphere do not meet (distance > a + c cos th3)",
     3: "too close: the elbow circle and the driven-arm sphere do not meet (distance < |a - c cos th3|)",
-    4: "the other assembly mode: the platform would be above the plane of the elbows (the "
-    "working mode's forward kinematics puts the tool elsewhere)",
+    4: "the other assembly mode: the platform would be on the far side of the plane of the "
+    "elbows (above it near home; the working mode's forward kinematics puts the tool elsewhere)",
     5: "the point is not finite (NaN or inf)",
 }
 #: Reason codes of forward results.
 FORWARD_REASONS = {
     0: "reachable",
     1: "the three driven arms cannot meet (no common point of the spheres)",
-    2: "degenerate: the three elbow centres are collinear",
+    2: "degenerate: the three elbow centres are collinear or coincide (e.g. all arms vertical "
+    "when r1 = r2)",
     3: "the angles are not finite (NaN or inf)",
 }
 _BRANCHES = {"outward": -1.0, "inward": 1.0}
@@ -476,11 +477,28 @@ def _reference_solve_inverse(
     )
 
 
+def _home_sign(chains: ChainArrays) -> NDArray[np.float64]:
+    """Orientation of the working assembly mode, ``(...)``: the sign of the y component of
+    ``n = (S2 - S1) x (S3 - S1)`` at the home pose (all arm angles 0; +1 for alpha = 0, 120,
+    240 deg). The working mode is the intersection of the three spheres on the ``-sig n`` side
+    of the plane of the elbow centres: below the elbows at home, and by continuity the same mode
+    wherever that plane turns (choosing "below" by the sign of n_y at each pose would switch
+    modes where the plane is vertical). The formula of ``_fast._home_sign_p``."""
+    xl = np.broadcast_to(chains.a - (chains.r2 - chains.r1), np.broadcast_shapes(
+        np.shape(chains.a), np.shape(chains.r1), np.shape(chains.r2), np.shape(chains.alpha)))
+    ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
+    x, z = xl * ca, -xl * sa
+    e2x, e2z = x[..., 1] - x[..., 0], z[..., 1] - z[..., 0]
+    e3x, e3z = x[..., 2] - x[..., 0], z[..., 2] - z[..., 0]
+    return np.where(e2z * e3x - e2x * e3z < 0.0, -1.0, 1.0)
+
+
 def _other_assembly_mode(points, theta, chains: ChainArrays) -> NDArray[np.bool_]:
     """Whether the tool at ``points (..., 3)`` mm with the driving angles ``theta (..., 3)`` rad
-    lies above the plane of the three elbow centres (shifted by D, as the forward kinematics
-    uses them) by more than ``1e-10 c_1``: the other assembly mode, which :func:`solve_forward`
-    (the working mode, below that plane) does not return. The formula of ``_fast._other_mode``."""
+    lies on the ``+sig n`` side of the plane of the three elbow centres (shifted by D, as the
+    forward kinematics uses them) by more than ``1e-10 c_1``: the other assembly mode, which
+    :func:`solve_forward` (the working mode, :func:`_home_sign`) does not return. The formula
+    of ``_fast._other_mode``."""
     u = loop_vectors(points, theta, chains)
     e2 = u[..., 0, :] - u[..., 1, :]
     e3 = u[..., 0, :] - u[..., 2, :]
@@ -488,7 +506,7 @@ def _other_assembly_mode(points, theta, chains: ChainArrays) -> NDArray[np.bool_
     w = np.einsum("...k,...k->...", u[..., 0, :], n)
     tol = 1e-10 * np.broadcast_to(chains.c, u.shape[:-1])[..., 0]
     with np.errstate(invalid="ignore"):
-        return (w * n[..., 1] > 0.0) & (w * w > (tol * tol) * np.einsum("...k,...k->...", n, n))
+        return (w * _home_sign(chains) > 0.0) & (w * w > (tol * tol) * np.einsum("...k,...k->...", n, n))
 
 
 def inverse(
@@ -603,7 +621,8 @@ def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardRe
     b3 = 0.5 * (g33 + c1s - c[..., 2] ** 2)
     n = np.cross(e2, e3)
     det = np.einsum("...k,...k->...", n, n)  # = g22 g33 - g23^2 (Lagrange)
-    degenerate = ~(det > 1e-18 * (g22 * g33 + 1e-300))
+    # collinear elbow centres (relative test) or all within ~1e-6 c of each other (absolute)
+    degenerate = ~((det > 1e-18 * (g22 * g33 + 1e-300)) & (det > 1e-24 * c1s * c1s))
     with np.errstate(invalid="ignore", divide="ignore"):
         u = (g33 * b2 - g23 * b3) / det
         v = (g22 * b3 - g23 * b2) / det
@@ -613,7 +632,7 @@ def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardRe
         tol = 1e-12 * c1s
         miss = rem < -tol
         s = np.sqrt(np.maximum(rem, 0.0) / det)
-        s = -np.copysign(s, n[..., 1])  # the working branch: below the plane of the elbows
+        s = -_home_sign(chains) * s  # the working mode: the -sig n side of the elbows' plane
         P = S1 + h + s[..., None] * n
     reason = np.zeros(det.shape, dtype=np.int8)
     reason[miss | ~np.isfinite(rem)] = 1
