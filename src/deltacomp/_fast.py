@@ -443,11 +443,24 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
             th3[o] = O3[i]
             reason[o] = code[i]
             allc[i] |= code[i]
-    # the assembly mode of the reachable poses (vectorised), then the rare ones marked
+    # the assembly mode of the reachable poses (vectorised, the table hoisted), then the rare
+    # ones marked
     W = buf[3]
-    for i in range(m):
-        W[i] = 1.0 if _mode_from_cs(X[i], Y[i], Z[i], buf[6, i], buf[7, i], buf[8, i], buf[9, i],
-                                    buf[10, i], buf[11, i], Q, qo) else 0.0
+    o2 = qo + NPAR
+    o3 = qo + 2 * NPAR
+    ca1, sa1, kr1, a1, D1, c1 = Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 6], Q[qo + 4]
+    ca2, sa2, kr2, a2, D2 = Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 6]
+    ca3, sa3, kr3, a3, D3 = Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 6]
+    sig = _home_sign(Q, qo)
+    C1, S1, C2, S2, C3, S3 = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
+    for i in range(m):  # vectorised
+        x, y, z = X[i], Y[i], Z[i]
+        m1x, m1y, m1z = _elbow_cs(C1[i], S1[i], ca1, sa1, kr1, a1, D1)
+        m2x, m2y, m2z = _elbow_cs(C2[i], S2[i], ca2, sa2, kr2, a2, D2)
+        m3x, m3y, m3z = _elbow_cs(C3[i], S3[i], ca3, sa3, kr3, a3, D3)
+        other = _other_mode(x, y, z, x - m1x, y - m1y, z - m1z, x - m2x, y - m2y, z - m2z,
+                            x - m3x, y - m3y, z - m3z, c1, sig)
+        W[i] = 1.0 if other else 0.0
     for i in range(m):
         ok = allc[i] == 0
         if ok and W[i] != 0.0:
