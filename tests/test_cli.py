@@ -192,3 +192,21 @@ def test_output_file_mode_follows_umask(tmp_path):
     finally:
         os.umask(old)
     assert stat.S_IMODE(out.stat().st_mode) == 0o644
+
+
+def test_small_inputs_do_not_load_numba(tmp_path):
+    """`ik`/`fk` on fewer than SMALL_BATCH_ROWS rows run on the NumPy path, so a warm CLI call
+    does not pay numba's start-up (about 0.7 s): checked in a fresh interpreter."""
+    import subprocess
+    import sys
+
+    pts = tmp_path / "p.csv"
+    pts.write_text("x_mm,y_mm,z_mm\n0,-500,0\n10,-520,5\n")
+    code = (
+        "import sys; from deltacomp.cli import main; "
+        f"rc = main(['ik', '--in', {str(pts)!r}, '--out', {str(tmp_path / 'a.csv')!r}]); "
+        f"rc += main(['fk', '--in', {str(tmp_path / 'a.csv')!r}, '--out', {str(tmp_path / 'b.csv')!r}]); "
+        "print(rc, 'numba' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["0", "False"]

@@ -32,6 +32,20 @@ def add_io_options(p: argparse.ArgumentParser, in_help: str, out_help: str) -> N
     p.add_argument("--out", required=True, metavar="FILE.csv", help=out_help + " ('-' = stdout)")
 
 
+#: Below this many rows the CLI's kinematics run on the NumPy reference path: it handles them
+#: in milliseconds, while importing numba and loading its cached kernels costs about 0.7 s
+#: (``deltacomp ik`` on 10 points: 1.0-1.1 s wall with numba, 0.15 s without).
+SMALL_BATCH_ROWS = 100_000
+
+
+def backend_for_rows(n_rows: int):
+    """Context manager: the NumPy reference backend for fewer than :data:`SMALL_BATCH_ROWS`
+    rows, the default (compiled) one otherwise. Both agree to 1e-12 rad / 1e-9 mm."""
+    from ..kinematics import use_backend
+
+    return use_backend("numpy" if n_rows < SMALL_BATCH_ROWS else None)
+
+
 #: File endings ``--plot`` accepts (matplotlib writes the format the ending names).
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
