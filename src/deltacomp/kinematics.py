@@ -156,6 +156,18 @@ def set_backend(name: str | None) -> None:
 
 
 @contextlib.contextmanager
+def keep_backend():
+    """Context manager: whatever :func:`set_backend` calls happen inside, the choice before the
+    block is restored after it (the CLI runs each command in one)."""
+    global _fast_mod, _fast_error
+    saved = (_fast_mod, _fast_error)
+    try:
+        yield
+    finally:
+        _fast_mod, _fast_error = saved
+
+
+@contextlib.contextmanager
 def use_backend(name: str | None):
     """Context manager: :func:`set_backend` ``name`` inside the block, the previous choice after."""
     global _fast_mod, _fast_error

@@ -36,8 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from ..kinematics import keep_backend
+
     try:
-        return int(args.func(args) or 0)
+        with keep_backend():  # a command may choose the NumPy path for a small input
+            return int(args.func(args) or 0)
     except DeltaCompError as exc:
         print(f"deltacomp {args.command}: error: {exc}", file=sys.stderr)
         return 1

@@ -38,12 +38,14 @@ def add_io_options(p: argparse.ArgumentParser, in_help: str, out_help: str) -> N
 SMALL_BATCH_ROWS = 100_000
 
 
-def backend_for_rows(n_rows: int):
-    """Context manager: the NumPy reference backend for fewer than :data:`SMALL_BATCH_ROWS`
-    rows, the default (compiled) one otherwise. Both agree to 1e-12 rad / 1e-9 mm."""
-    from ..kinematics import use_backend
+def numpy_for_small_input(n_rows: int) -> None:
+    """Select the NumPy reference backend for the rest of the command when the input has fewer
+    than :data:`SMALL_BATCH_ROWS` rows (the two backends agree to 1e-12 rad / 1e-9 mm); the
+    CLI's ``main`` restores the previous choice after the command."""
+    if n_rows < SMALL_BATCH_ROWS:
+        from ..kinematics import set_backend
 
-    return use_backend("numpy" if n_rows < SMALL_BATCH_ROWS else None)
+        set_backend("numpy")
 
 
 #: File endings ``--plot`` accepts (matplotlib writes the format the ending names).

@@ -16,7 +16,14 @@ from ..error_models import position_error
 from ..exceptions import ConvergenceError, UnreachableError
 from ..geometry import DeltaRobot
 from ..io import CsvTable, columns_from_arrays, write_csv
-from ._common import THETA_COLUMNS, add_io_options, add_robot_option, read_points, robot_from_args
+from ._common import (
+    THETA_COLUMNS,
+    add_io_options,
+    add_robot_option,
+    numpy_for_small_input,
+    read_points,
+    robot_from_args,
+)
 
 NOMINAL_COLUMNS = ["theta1_nominal_deg", "theta2_nominal_deg", "theta3_nominal_deg"]
 OUTPUT_COLUMNS = NOMINAL_COLUMNS + THETA_COLUMNS + [
@@ -93,6 +100,7 @@ def _failure_error(table: CsvTable, pts: np.ndarray, res: CompensationResult, ba
 def run_compensate(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
+    numpy_for_small_input(len(pts))
     emap = None
     if args.error_map:
         from ..calibration import read_measurements

@@ -32,6 +32,7 @@ from ._common import (
     add_io_options,
     add_robot_option,
     check_outputs,
+    numpy_for_small_input,
     read_points,
     robot_from_args,
     unreachable_rows_error,
@@ -211,6 +212,7 @@ def run_errors(args: argparse.Namespace) -> int:
     plot = _plot_path(args)
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
+    numpy_for_small_input(len(pts))
     if plot and args.paper_fits and not table.has("t_s"):
         raise DeltaCompError(f"--paper-fits: {table.source} has no t_s column (the fits are "
                              "functions of the paper's time)")
@@ -286,6 +288,7 @@ def run_sensitivity(args: argparse.Namespace) -> int:
         check_source(args.plot_source, PER_CHAIN_SOURCES)
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
+    numpy_for_small_input(len(pts))
     ok = _reachable(robot, table, pts, args, forward=False)
     K = _coefficients(robot, pts, model, table)
 
@@ -335,6 +338,7 @@ def run_sources(args: argparse.Namespace) -> int:
                              f"{', '.join(EXACT_METHODS)}")
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
+    numpy_for_small_input(len(pts))
     _reachable(robot, table, pts, args, forward=(model == "exact"))
     try:
         R = rank_sources(robot, pts, model, method=args.method)
@@ -389,6 +393,7 @@ def run_clearance(args: argparse.Namespace) -> int:
     sph = _radius_option("--spherical-mm", args.spherical_mm)
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
+    numpy_for_small_input(len(pts))
     ok = _reachable(robot, table, pts, args, forward=False)
     try:
         W = clearance_worst_case(robot, pts, revolute_mm=rev, spherical_mm=sph,

@@ -13,7 +13,7 @@ from ._common import (
     THETA_COLUMNS,
     add_io_options,
     add_robot_option,
-    backend_for_rows,
+    numpy_for_small_input,
     read_angles,
     read_points,
     robot_from_args,
@@ -62,8 +62,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_ik(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
-    with backend_for_rows(len(pts)):
-        res = robot.solve_inverse(pts, branch=args.branch)
+    numpy_for_small_input(len(pts))
+    res = robot.solve_inverse(pts, branch=args.branch)
     if not args.allow_unreachable and not res.reachable.all():
         raise unreachable_rows_error(table, ~res.reachable, pts, res.reason, what="point")
     deg = np.degrees(res.theta)
@@ -83,8 +83,8 @@ def run_ik(args: argparse.Namespace) -> int:
 def run_fk(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, theta = read_angles(args.inp)
-    with backend_for_rows(len(theta)):
-        res = robot.solve_forward(theta)
+    numpy_for_small_input(len(theta))
+    res = robot.solve_forward(theta)
     if not args.allow_unreachable and not res.reachable.all():
         raise unreachable_rows_error(table, ~res.reachable, np.degrees(theta), res.reason,
                                      what="theta deg")
