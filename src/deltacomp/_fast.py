@@ -443,24 +443,11 @@ def _inv_block(blk, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reason, re
             th3[o] = O3[i]
             reason[o] = code[i]
             allc[i] |= code[i]
-    # the assembly mode of the reachable poses (vectorised, the table hoisted), then the rare
-    # ones marked
+    # the assembly mode of the reachable poses (vectorised), then the rare ones marked
     W = buf[3]
-    o2 = qo + NPAR
-    o3 = qo + 2 * NPAR
-    ca1, sa1, kr1, a1, D1, c1 = Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 6], Q[qo + 4]
-    ca2, sa2, kr2, a2, D2 = Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 6]
-    ca3, sa3, kr3, a3, D3 = Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 6]
-    sig = _home_sign(Q, qo)
-    C1, S1, C2, S2, C3, S3 = buf[6], buf[7], buf[8], buf[9], buf[10], buf[11]
-    for i in range(m):  # vectorised
-        x, y, z = X[i], Y[i], Z[i]
-        m1x, m1y, m1z = _elbow_cs(C1[i], S1[i], ca1, sa1, kr1, a1, D1)
-        m2x, m2y, m2z = _elbow_cs(C2[i], S2[i], ca2, sa2, kr2, a2, D2)
-        m3x, m3y, m3z = _elbow_cs(C3[i], S3[i], ca3, sa3, kr3, a3, D3)
-        other = _other_mode(x, y, z, x - m1x, y - m1y, z - m1z, x - m2x, y - m2y, z - m2z,
-                            x - m3x, y - m3y, z - m3z, c1, sig)
-        W[i] = 1.0 if other else 0.0
+    for i in range(m):
+        W[i] = 1.0 if _mode_from_cs(X[i], Y[i], Z[i], buf[6, i], buf[7, i], buf[8, i], buf[9, i],
+                                    buf[10, i], buf[11, i], Q, qo) else 0.0
     for i in range(m):
         ok = allc[i] == 0
         if ok and W[i] != 0.0:
@@ -1152,8 +1139,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
     ca1, sa1, kr1, a1, D1, c1s = Qa[q0], Qa[q0 + 1], Qa[q0 + 2], Qa[q0 + 3], Qa[q0 + 6], Qa[q0 + 8]
     ca2, sa2, kr2, a2, D2, c2s = Qa[q1], Qa[q1 + 1], Qa[q1 + 2], Qa[q1 + 3], Qa[q1 + 6], Qa[q1 + 8]
     ca3, sa3, kr3, a3, D3, c3s = Qa[q2], Qa[q2 + 1], Qa[q2 + 2], Qa[q2 + 3], Qa[q2 + 6], Qa[q2 + 8]
-    sig_a = _home_sign(Qa, q0)  # orientation of the working mode, actual and nominal robot
-    sig_n = _home_sign(Qn, n0)
+    sig_a = _home_sign(Qa, q0)  # orientation of the actual robot's working mode
     d1 = Qa[q0 + 5] - Qn[n0 + 5]
     d2 = Qa[q1 + 5] - Qn[n1 + 5]
     d3 = Qa[q2 + 5] - Qn[n2 + 5]
@@ -1182,11 +1168,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             rz = pz - Z[i]
             r = math.sqrt(rx * rx + ry * ry + rz * rz)
             # the nominal pose of the command: a chain fails, or it is the other assembly mode
-            m1x, m1y, m1z = _elbow_cs(C1, S1, nca1, nsa1, nkr1, na1, nD1)
-            m2x, m2y, m2z = _elbow_cs(C2, S2, nca2, nsa2, nkr2, na2, nD2)
-            m3x, m3y, m3z = _elbow_cs(C3, S3, nca3, nsa3, nkr3, na3, nD3)
-            other = _other_mode(cx, cy, cz, cx - m1x, cy - m1y, cz - m1z, cx - m2x, cy - m2y,
-                                cz - m2z, cx - m3x, cy - m3y, cz - m3z, nc1, sig_n)
+            other = _mode_from_cs(cx, cy, cz, C1, S1, C2, S2, C3, S3, Qn, n0)
             bad_inv = (k1 | k2 | k3) != 0 or other
             bad_fwd = kf != 0
             valid = act and not bad_inv and not bad_fwd

@@ -453,11 +453,10 @@ def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
     ok = ok_n & ok_a & ok_f
     reason = np.where(ok_n, np.where(ok, 0, 5), 2).astype(np.int8)
     bad = ~ok
-    resid_norm = np.linalg.norm(reached - Pf, axis=-1)
-    reason[ok & ~(resid_norm < tol)] = 1  # reported like the scheme's "did not converge"
+    reached -= Pf  # the residual
+    reason[ok & ~(np.linalg.norm(reached, axis=-1) < tol)] = 1  # as the scheme's "did not converge"
     th[bad] = np.nan
     target, _, _ = fast.solve_forward(th, qn)
-    reached -= Pf
     reached[bad] = np.nan
     before -= Pf
     s3 = shape + (3,)

@@ -191,6 +191,18 @@ def _render_csv(columns: Sequence[str], rows: Iterable[Sequence[object]]) -> str
     return buf.getvalue()
 
 
+def check_output_file(path: str | Path) -> Path:
+    """The folder an output file goes into, after checking that it exists and that ``path`` is
+    not itself a folder (:class:`InputFileError` naming the path otherwise)."""
+    p = Path(path)
+    directory = p.parent if str(p.parent) else Path(".")
+    if not directory.is_dir():
+        raise InputFileError(f"{p}: the output folder {directory} does not exist")
+    if p.is_dir():
+        raise InputFileError(f"{p}: is a folder; give a file name")
+    return directory
+
+
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` (``'-'``: standard output) via a temporary file and a rename,
     so a failure never leaves a partial or overwritten file."""
@@ -199,11 +211,7 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         sys.stdout.flush()
         return
     p = Path(path)
-    directory = p.parent if str(p.parent) else Path(".")
-    if not directory.is_dir():
-        raise InputFileError(f"{p}: the output folder {directory} does not exist")
-    if p.is_dir():
-        raise InputFileError(f"{p}: is a folder; give a file name")
+    directory = check_output_file(p)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
     try:
         # mkstemp creates 0600; give the file the mode a plain open() would (0666 & ~umask)

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from ..exceptions import InputFileError, UnreachableError
 from ..geometry import BUILTIN_ROBOTS, DeltaRobot, load_robot
-from ..io import CsvTable, read_csv
+from ..io import CsvTable, check_output_file, read_csv
 from ..kinematics import FORWARD_REASONS, describe_chain_reasons
 
 POINT_COLUMNS = ["x_mm", "y_mm", "z_mm"]
@@ -60,14 +60,8 @@ def check_outputs(*paths: str | Path | None, plot: str | Path | None = None) -> 
     if plot is not None and Path(plot).suffix.lower() not in PLOT_SUFFIXES:
         raise InputFileError(f"--plot {plot}: expected a file ending in {', '.join(PLOT_SUFFIXES)}")
     for p in (*paths, plot):
-        if p is None or str(p) == "-":
-            continue
-        q = Path(p)
-        folder = q.parent if str(q.parent) else Path(".")
-        if not folder.is_dir():
-            raise InputFileError(f"{q}: the output folder {folder} does not exist")
-        if q.is_dir():
-            raise InputFileError(f"{q}: is a folder; give a file name")
+        if p is not None and str(p) != "-":
+            check_output_file(p)
 
 
 def robot_from_args(args: argparse.Namespace) -> DeltaRobot:
