@@ -92,10 +92,15 @@ def test_every_reachable_point_round_trips_on_any_robot(seed):
     ok = res.reachable
     assert (res.reason[~ok] != 0).any(axis=-1).all()
     fw = robot.solve_forward(res.theta[ok])
-    assert fw.reachable.all()
-    err = np.max(np.abs(fw.points - pts[ok]), axis=-1, initial=0.0)
     par = kin.conditioning(pts[ok], res.theta[ok], robot.chains()).parallel
-    assert np.all(err <= np.maximum(1e-9, 1e-9 / par))
+    # refused only as near a parallel singularity (reason 4, seed 51106: |det| 2.6e-6, bound
+    # 1.2e-6 mm), with its bound stated
+    assert np.isin(fw.reason, [0, 4]).all() and (par[fw.reason == 4] < 1e-4).all()
+    assert (fw.bound[fw.reason == 4] > kin.FORWARD_RTOL * robot.c).all()
+    acc = fw.reachable
+    err = np.max(np.abs(fw.points[acc] - pts[ok][acc]), axis=-1, initial=0.0)
+    assert np.all(err <= np.maximum(1e-9, 1e-9 / par[acc]))
+    assert np.all(np.linalg.norm(fw.points[acc] - pts[ok][acc], axis=-1) <= fw.bound[acc])
 
 
 def test_other_assembly_mode_is_named():

@@ -61,7 +61,10 @@ __all__ = [
     "compensate_point",
 ]
 
-from .kinematics import NPAR  # cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
+from .kinematics import FORWARD_ROUNDING, FORWARD_RTOL, NPAR  # table: cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
+
+_EPS = float(np.finfo(np.float64).eps)
+_SQRT3 = math.sqrt(3.0)
 
 BLOCK = 1024  # records per work unit of the drivers
 #: Packed per-chain reason codes (3 bits each: ``c1 + 8 c2 + 64 c3``) of inverse_point and
@@ -313,24 +316,44 @@ def _elbow(th, ca, sa, kr, a, D, libm):
 
 
 @njit(inline="always", **_OPTS)
-def _fwd_point(t1, t2, t3,
-               ca1, sa1, kr1, a1, d1, D1, c1s,
-               ca2, sa2, kr2, a2, d2, D2, c2s,
-               ca3, sa3, kr3, a3, d3, D3, c3s, sig, libm):
-    """Forward kinematics of one pose: (x, y, z, reason code); the formulas and their order are
-    those of :func:`deltacomp.kinematics.solve_forward`; ``sig``: :func:`_home_sign_p`."""
-    s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
-    s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
-    s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
-    px, py, pz, code = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig)
-    finite = abs(t1) < math.inf and abs(t2) < math.inf and abs(t3) < math.inf
-    return px, py, pz, code if finite else 3
+def _fwd_scales(Q, qo):
+    """The per-robot constants of the forward's rounding analysis (``kinematics._forward_scales``)
+    of table ``Q`` at ``qo``: (delta, 1 / (2 cmin), sqrt(3) c1 c2 c3, tol), mm, 1/mm, mm^3, mm."""
+    L = 0.0
+    cmin = math.inf
+    ccc = _SQRT3
+    for k in range(3):
+        o = qo + k * NPAR
+        c = Q[o + 4]
+        L = max(L, Q[o + 3] + abs(Q[o + 2]) + abs(Q[o + 6]) + c)
+        cmin = min(cmin, c)
+        ccc *= c
+    return FORWARD_ROUNDING * _EPS * L, 0.5 / cmin, ccc, FORWARD_RTOL * Q[qo + 4]
 
 
 @njit(inline="always", **_OPTS)
-def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig):
+def _fwd_point(t1, t2, t3,
+               ca1, sa1, kr1, a1, d1, D1, c1s,
+               ca2, sa2, kr2, a2, d2, D2, c2s,
+               ca3, sa3, kr3, a3, d3, D3, c3s, sig, libm, delta, hcmin, ccc, tol):
+    """Forward kinematics of one pose: (x, y, z, reason code, error bound); the formulas and
+    their order are those of :func:`deltacomp.kinematics.solve_forward`; ``sig``:
+    :func:`_home_sign_p`; ``delta, hcmin, ccc, tol``: :func:`_fwd_scales`."""
+    s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
+    s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
+    s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
+    px, py, pz, code, bound = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                       c1s, c2s, c3s, sig, delta, hcmin, ccc, tol)
+    finite = abs(t1) < math.inf and abs(t2) < math.inf and abs(t3) < math.inf
+    return px, py, pz, (code if finite else 3), (bound if finite else math.nan)
+
+
+@njit(inline="always", **_OPTS)
+def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
+             delta, hcmin, ccc, tol):
     """The point at distance ``c_i`` (``c_is = c_i^2``) from the three sphere centres on the
-    ``-sig n`` side of their plane (the working mode, :func:`_home_sign_p`): (x, y, z, code)."""
+    ``-sig n`` side of their plane (the working mode, :func:`_home_sign_p`), checked against the
+    loop closure (``kinematics._reference_solve_forward``): (x, y, z, code, bound)."""
     e2x = s2x - s1x
     e2y = s2y - s1y
     e2z = s2z - s1z
@@ -351,30 +374,56 @@ def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig):
     hx = u * e2x + v * e3x
     hy = u * e2y + v * e3y
     hz = u * e2z + v * e3z
-    rem = c1s - (hx * hx + hy * hy + hz * hz)
+    hh = hx * hx + hy * hy + hz * hz
+    rem = c1s - hh
     s = math.sqrt((rem if rem > 0.0 else 0.0) / det)
     s = -sig * s
-    code = 0
-    code = 1 if (rem < -1e-12 * c1s or not (abs(rem) < math.inf)) else code
-    # degenerate: elbow centres collinear (relative test) or all within ~1e-6 c of each other
-    code = 2 if not (det > 1e-18 * (g22 * g33 + 1e-300) and det > 1e-24 * (c1s * c1s)) else code
-    ok = code == 0
-    nan = math.nan
+    # a miss only beyond the rounding of rem (kinematics._miss): squared, to need no sqrt
+    ea = abs(g33 * b2) + abs(g23 * b3)
+    eb = abs(g22 * b3) + abs(g23 * b2)
+    dh2 = ((16.0 * _EPS * _EPS) * (ea * ea * g22 + eb * eb * g33) / det
+           + (4.0 * delta * delta) * hh * (g22 + g33)) / det
+    excess = -rem - 1e-12 * c1s
+    miss = excess > 0.0 and excess * excess > 8.0 * hh * dh2
     px = (s1x + hx) + s * nx
     py = (s1y + hy) + s * ny
     pz = (s1z + hz) + s * nz
-    return px if ok else nan, py if ok else nan, pz if ok else nan, code
+    # loop closure: arm residuals and the conditioning of the pose (_closure_bound)
+    u1x = px - s1x
+    u1y = py - s1y
+    u1z = pz - s1z
+    u2x = px - s2x
+    u2y = py - s2y
+    u2z = pz - s2z
+    u3x = px - s3x
+    u3y = py - s3y
+    u3z = pz - s3z
+    r1 = abs((u1x * u1x + u1y * u1y + u1z * u1z) - c1s)
+    r2 = abs((u2x * u2x + u2y * u2y + u2z * u2z) - c2s)
+    r3 = abs((u3x * u3x + u3y * u3y + u3z * u3z) - c3s)
+    triple = (u1x * (u2y * u3z - u2z * u3y) + u1y * (u2z * u3x - u2x * u3z)
+              + u1z * (u2x * u3y - u2y * u3x))
+    bound = ccc * (max(r1, max(r2, r3)) * hcmin + delta) / abs(triple)
+    code = 0 if bound <= tol else 4
+    code = 1 if (miss or not (abs(rem) < math.inf)) else code
+    # degenerate: elbow centres collinear or coincident within their rounding delta
+    code = 2 if not (det > (16.0 * delta * delta) * (g22 + g33)) else code
+    ok = code == 0
+    nan = math.nan
+    return (px if ok else nan, py if ok else nan, pz if ok else nan, code,
+            bound if (ok or code == 4) else nan)
 
 
 @njit(**_OPTS)
 def _fwd_point_q(t1, t2, t3, Q, qo, libm):
     o2 = qo + NPAR
     o3 = qo + 2 * NPAR
+    delta, hcmin, ccc, tol = _fwd_scales(Q, qo)
     return _fwd_point(t1, t2, t3,
                       Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5], Q[qo + 6], Q[qo + 8],
                       Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5], Q[o2 + 6], Q[o2 + 8],
                       Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5], Q[o3 + 6], Q[o3 + 8],
-                      _home_sign(Q, qo), libm)
+                      _home_sign(Q, qo), libm, delta, hcmin, ccc, tol)
 
 
 # ---------------------------------------------------------------------------- block processors
@@ -467,7 +516,7 @@ def _mark_other_mode(o, th1, th2, th3, reason):
 
 
 @njit(**_OPTS)
-def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd):
     ia, b0, m = _block_range(blk, nb, B)
     o0 = ia * B + b0
     qo = ia * qA + b0 * qB
@@ -478,18 +527,19 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
             t2 = T[to + 1]
             t3 = T[to + 2]
             libm = not (max(abs(t1), abs(t2), abs(t3)) < SINCOS_LIMIT)
-            px, py, pz, c = _fwd_point_q(t1, t2, t3, Q, qo + i * qB, libm)
+            px, py, pz, c, bd = _fwd_point_q(t1, t2, t3, Q, qo + i * qB, libm)
             o = o0 + i
             out[3 * o] = px
             out[3 * o + 1] = py
             out[3 * o + 2] = pz
             reason[o] = c
             reach[o] = c == 0
+            bnd[o] = bd
         return
-    buf = np.empty((6, BLOCK))
+    buf = np.empty((7, BLOCK))
     code = np.empty(BLOCK, dtype=np.int8)
     _gather3(T, ia * tA + b0 * tB, tB, m, buf, 0)
-    T1, T2, T3, O1, O2, O3 = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5]
+    T1, T2, T3, O1, O2, O3, BD = buf[0], buf[1], buf[2], buf[3], buf[4], buf[5], buf[6]
     o2 = qo + NPAR
     o3 = qo + 2 * NPAR
     ca1, sa1, kr1, a1, d1, D1, c1s = (Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5],
@@ -499,11 +549,12 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
     ca3, sa3, kr3, a3, d3, D3, c3s = (Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5],
                                       Q[o3 + 6], Q[o3 + 8])
     sig = _home_sign(Q, qo)
+    delta, hcmin, ccc, tol = _fwd_scales(Q, qo)
     for i in range(m):  # vectorised
-        O1[i], O2[i], O3[i], code[i] = _fwd_point(
+        O1[i], O2[i], O3[i], code[i], BD[i] = _fwd_point(
             T1[i], T2[i], T3[i],
             ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
-            ca3, sa3, kr3, a3, d3, D3, c3s, sig, False)
+            ca3, sa3, kr3, a3, d3, D3, c3s, sig, False, delta, hcmin, ccc, tol)
     big = False
     for i in range(m):
         o = o0 + i
@@ -512,18 +563,20 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
         out[3 * o + 2] = O3[i]
         reason[o] = code[i]
         reach[o] = code[i] == 0
+        bnd[o] = BD[i]
         big = big or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
     if big:  # rare: huge angles need libm's exact argument reduction
         for i in range(m):
             if max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
                 continue
             o = o0 + i
-            px, py, pz, c = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo, True)
+            px, py, pz, c, bd = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo, True)
             out[3 * o] = px
             out[3 * o + 1] = py
             out[3 * o + 2] = pz
             reason[o] = c
             reach[o] = c == 0
+            bnd[o] = bd
 
 
 @njit(**_OPTS)
@@ -533,9 +586,9 @@ def _inv_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, sign, th1, th2, th3, reaso
 
 
 @njit(**_OPTS)
-def _fwd_run(blk0, blk1, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach):
+def _fwd_run(blk0, blk1, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd):
     for blk in range(blk0, blk1):
-        _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach)
+        _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd)
 
 
 # ---------------------------------------------------------------------------- threads
@@ -685,16 +738,18 @@ def solve_inverse(points, table, sign):
 
 
 def solve_forward(theta, table):
-    """Batched forward. Returns points (out + (3,)), reason int8 (out), reachable (out)."""
+    """Batched forward. Returns points (out + (3,)), reason int8 (out), reachable (out) and the
+    error bound (out, mm; NaN where the reason is neither 0 nor 4)."""
     out, A, B, st, (T, Q) = _prepare([(theta, 1), (table, 2)])
     n = A * B
     pts = np.empty(n * 3)
     reason = np.empty(n, dtype=np.int8)
     reach = np.empty(n, dtype=np.bool_)
+    bnd = np.empty(n)
     if n:
         _run(_fwd_run, n, A, B, (T, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, pts, reason,
-                                 reach))
-    return pts.reshape(out + (3,)), reason.reshape(out), reach.reshape(out)
+                                 reach, bnd))
+    return pts.reshape(out + (3,)), reason.reshape(out), reach.reshape(out), bnd.reshape(out)
 
 
 # ---------------------------------------------------------------------------- single points
@@ -718,7 +773,7 @@ def inverse_point(x, y, z, Q, sign, out):
 def forward_point(t1, t2, t3, Q, out):
     """Forward kinematics of one pose; writes ``out (3,)`` and returns the reason code."""
     libm = not (max(abs(t1), abs(t2), abs(t3)) < SINCOS_LIMIT)
-    px, py, pz, code = _fwd_point_q(t1, t2, t3, Q, 0, libm)
+    px, py, pz, code, _bd = _fwd_point_q(t1, t2, t3, Q, 0, libm)
     out[0] = px
     out[1] = py
     out[2] = pz
@@ -1014,6 +1069,7 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
     a1 = qa + NPAR
     a2 = qa + 2 * NPAR
     sig_a = _home_sign(Qa, qa)
+    delta, hcmin, ccc, ftol = _fwd_scales(Qa, qa)
     C1 = S1 = C2 = S2 = C3 = S3 = nan
     N1 = M1 = N2 = M2 = N3 = M3 = nan
     for k in range(9):
@@ -1028,8 +1084,9 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
             break
         if it == 1:
             N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
-        px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
-                                  Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8], sig_a)
+        px, py, pz, kf, _bd = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                       Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8], sig_a,
+                                       delta, hcmin, ccc, ftol)
         if kf != 0:
             status = 2
             break
@@ -1140,6 +1197,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
     ca2, sa2, kr2, a2, D2, c2s = Qa[q1], Qa[q1 + 1], Qa[q1 + 2], Qa[q1 + 3], Qa[q1 + 6], Qa[q1 + 8]
     ca3, sa3, kr3, a3, D3, c3s = Qa[q2], Qa[q2 + 1], Qa[q2 + 2], Qa[q2 + 3], Qa[q2 + 6], Qa[q2 + 8]
     sig_a = _home_sign(Qa, q0)  # orientation of the actual robot's working mode
+    delta, hcmin, ccc, ftol = _fwd_scales(Qa, q0)
     d1 = Qa[q0 + 5] - Qn[n0 + 5]
     d2 = Qa[q1 + 5] - Qn[n1 + 5]
     d3 = Qa[q2 + 5] - Qn[n2 + 5]
@@ -1161,8 +1219,8 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
             C3, S3, s3x, s3y, s3z, k3 = _comp_chain(cx, cy, cz, nca3, nsa3, nkr3, na3, nc3, nD3,
                                                     naa3, ncc3, ca3, sa3, kr3, a3, D3, cd3, sd3,
                                                     sign)
-            px, py, pz, kf = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
-                                      c1s, c2s, c3s, sig_a)
+            px, py, pz, kf, _bd = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
+                                           c1s, c2s, c3s, sig_a, delta, hcmin, ccc, ftol)
             rx = px - X[i]
             ry = py - Y[i]
             rz = pz - Z[i]

@@ -447,16 +447,16 @@ def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
     Pf = P.reshape(-1, 3)
     thn, _, _, _, ok_n = fast.solve_inverse(Pf, qn, -1.0)
     thn[~ok_n] = np.nan
-    before, _, _ = fast.solve_forward(thn, qa)  # NaN where it fails, and where thn is NaN
+    before, _, _, _ = fast.solve_forward(thn, qa)  # NaN where it fails, and where thn is NaN
     th, _, _, _, ok_a = fast.solve_inverse(Pf, qa, -1.0)
-    reached, _, ok_f = fast.solve_forward(th, qa)
+    reached, _, ok_f, _ = fast.solve_forward(th, qa)
     ok = ok_n & ok_a & ok_f
     reason = np.where(ok_n, np.where(ok, 0, 5), 2).astype(np.int8)
     bad = ~ok
     reached -= Pf  # the residual
     reason[ok & ~(np.linalg.norm(reached, axis=-1) < tol)] = 1  # as the scheme's "did not converge"
     th[bad] = np.nan
-    target, _, _ = fast.solve_forward(th, qn)
+    target, _, _, _ = fast.solve_forward(th, qn)
     reached[bad] = np.nan
     before -= Pf
     s3 = shape + (3,)

@@ -54,6 +54,8 @@ from .geometry import ChainArrays
 
 __all__ = [
     "REASONS",
+    "FORWARD_REASONS",
+    "FORWARD_RTOL",
     "InverseResult",
     "ForwardResult",
     "Conditioning",
@@ -70,6 +72,9 @@ __all__ = [
     "loop_vectors",
     "loop_jacobian",
     "conditioning",
+    "Amplification",
+    "amplification",
+    "DEFAULT_MAX_AMPLIFICATION",
     "backend",
     "set_backend",
     "NPAR",
@@ -98,7 +103,16 @@ FORWARD_REASONS = {
     2: "degenerate: the three elbow centres are collinear or coincide (e.g. all arms vertical "
     "when r1 = r2)",
     3: "the angles are not finite (NaN or inf)",
+    4: "near a parallel (type-II) singularity: the solution cannot be trusted to the forward "
+    "tolerance (two or more driven arms nearly parallel)",
 }
+#: A forward solution is returned only if its rounding-error bound is at most this times c_1
+#: (4e-7 mm for the paper's c = 400 mm); see :func:`_reference_solve_forward`.
+FORWARD_RTOL = 1e-9
+#: Rounding allowed in each sphere centre and radius, in units of eps times the problem's size L.
+FORWARD_ROUNDING = 8.0
+_EPS = float(np.finfo(np.float64).eps)
+_SQRT3 = float(np.sqrt(3.0))
 _BRANCHES = {"outward": -1.0, "inward": 1.0}
 
 # --------------------------------------------------------------------------- backends
@@ -564,11 +578,16 @@ class ForwardResult:
     reachable : ndarray of bool, (...)
     reason : ndarray of int, (...)
         See :data:`FORWARD_REASONS`.
+    bound : ndarray, (...), mm
+        First-order bound on the rounding error of ``points`` (from the loop-closure residuals
+        and the pose's conditioning, see :func:`_reference_solve_forward`); also given where
+        the pose is refused for it (reason 4), NaN for the other reasons.
     """
 
     points: NDArray[np.float64]
     reachable: NDArray[np.bool_]
     reason: NDArray[np.int8]
+    bound: NDArray[np.float64]
 
     def raise_if_unreachable(self, theta: ArrayLike, *, limit: int = 5) -> None:
         bad = ~self.reachable
@@ -580,6 +599,8 @@ class ForwardResult:
         parts, reasons = [], []
         for ix in idx:
             why = FORWARD_REASONS[int(self.reason[ix])]
+            if int(self.reason[ix]) == 4:
+                why += f" (error bound {float(self.bound[ix]):.3g} mm)"
             reasons.append(why)
             ang = ", ".join(f"{np.degrees(v):.6g}" for v in th[ix])
             parts.append(f"index {ix}: theta ({ang}) deg, {why}")
@@ -614,44 +635,104 @@ def _solve_forward(theta, chains: ChainArrays, table) -> ForwardResult:
     if table is None:
         table = param_table(chains)
     _batch_shape(th, table, "theta")
-    pts, reason, reach = fast.solve_forward(th, table)
-    return ForwardResult(points=pts, reachable=reach, reason=reason)
+    pts, reason, reach, bound = fast.solve_forward(th, table)
+    return ForwardResult(points=pts, reachable=reach, reason=reason, bound=bound)
+
+
+def _forward_scales(chains: ChainArrays, shape: tuple[int, ...]):
+    """Per-robot constants of the forward's rounding analysis, each of batch shape ``shape``:
+    ``delta`` (mm), the absolute rounding error allowed in a sphere centre or radius,
+    ``FORWARD_ROUNDING * eps * L`` with ``L = max_i (a_i + |r2_i - r1_i| + |D_i| + c_i)`` (the
+    size of every coordinate and length of the problem); ``cmin`` (mm), the shortest driven arm;
+    ``tol`` (mm), the bound a returned solution must meet, :data:`FORWARD_RTOL` ``* c_1``.
+    The formulas of ``_fast._fwd_scales``."""
+    def per_chain(v):
+        return np.broadcast_to(np.asarray(v, dtype=float), shape + (3,))
+    a, c = per_chain(chains.a), per_chain(chains.c)
+    L = (a + np.abs(per_chain(chains.r2) - per_chain(chains.r1)) + np.abs(per_chain(chains.D))
+         + c).max(axis=-1)
+    return FORWARD_ROUNDING * _EPS * L, c.min(axis=-1), FORWARD_RTOL * c[..., 0]
 
 
 def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardResult:
-    """The plain NumPy implementation of :func:`solve_forward` (the reference of the kernels)."""
+    """The plain NumPy implementation of :func:`solve_forward` (the reference of the kernels).
+
+    The closed form (radical plane of the three spheres, then the line through it) is checked
+    against the loop closure: with ``u_i = T - S_i`` and the residuals ``rho_i = |u_i|^2 - c_i^2``
+    the returned T solves the problem with arm lengths changed by ``eps_i = rho_i / (2 c_i)``,
+    so to first order it is within ``|U^-1| (max eps_i + delta)`` of the exact solution, ``U``
+    the matrix of unit arm directions (``|U^-1|_F <= sqrt(3) / |det U|``) and ``delta`` the
+    rounding of the data (:func:`_forward_scales`). That is the ``bound``; a pose whose bound
+    exceeds :data:`FORWARD_RTOL` ``* c_1`` is reason 4 (near a parallel singularity the closed
+    form loses up to hundreds of mm while its residuals show it). Elbow centres are
+    degenerate (reason 2) when they are collinear or coincide within ``delta``:
+    ``|e2 x e3| <= 4 delta |(e2, e3)|``.
+    """
     S = elbow_centres(theta, chains)
+    batch = S.shape[:-2]
     c = np.broadcast_to(chains.c, S.shape[:-1])
+    cs = c * c
     S1 = S[..., 0, :]
     e2 = S[..., 1, :] - S1
     e3 = S[..., 2, :] - S1
     g22 = np.einsum("...k,...k->...", e2, e2)
     g33 = np.einsum("...k,...k->...", e3, e3)
     g23 = np.einsum("...k,...k->...", e2, e3)
-    c1s = c[..., 0] ** 2
-    b2 = 0.5 * (g22 + c1s - c[..., 1] ** 2)
-    b3 = 0.5 * (g33 + c1s - c[..., 2] ** 2)
+    c1s = cs[..., 0]
+    b2 = 0.5 * (g22 + c1s - cs[..., 1])
+    b3 = 0.5 * (g33 + c1s - cs[..., 2])
     n = np.cross(e2, e3)
     det = np.einsum("...k,...k->...", n, n)  # = g22 g33 - g23^2 (Lagrange)
-    # collinear elbow centres (relative test) or all within ~1e-6 c of each other (absolute)
-    degenerate = ~((det > 1e-18 * (g22 * g33 + 1e-300)) & (det > 1e-24 * c1s * c1s))
-    with np.errstate(invalid="ignore", divide="ignore"):
+    delta, cmin, tol = _forward_scales(chains, batch)
+    # collinear or coincident within the rounding of the centres: |n| <= 4 delta |(e2, e3)|
+    degenerate = ~(det > (16.0 * delta * delta) * (g22 + g33))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         u = (g33 * b2 - g23 * b3) / det
         v = (g22 * b3 - g23 * b2) / det
         h = u[..., None] * e2 + v[..., None] * e3
-        rem = c1s - np.einsum("...k,...k->...", h, h)
-        # a tiny negative remainder at the boundary is rounding, not a miss
-        tol = 1e-12 * c1s
-        miss = rem < -tol
+        hh = np.einsum("...k,...k->...", h, h)
+        rem = c1s - hh
+        miss = _miss(rem, hh, g22, g33, g23, b2, b3, det, c1s, delta)
         s = np.sqrt(np.maximum(rem, 0.0) / det)
         s = -_home_sign(chains) * s  # the working mode: the -sig n side of the elbows' plane
         P = S1 + h + s[..., None] * n
+        bound = _closure_bound(P, S, cs, delta, cmin)
     reason = np.zeros(det.shape, dtype=np.int8)
+    reason[~(bound <= tol)] = 4
     reason[miss | ~np.isfinite(rem)] = 1
     reason[degenerate] = 2
     reason[~np.isfinite(np.broadcast_to(np.asarray(theta, dtype=float), S.shape[:-1])).all(axis=-1)] = 3
     ok = reason == 0
-    return ForwardResult(points=np.where(ok[..., None], P, np.nan), reachable=ok, reason=reason)
+    return ForwardResult(points=np.where(ok[..., None], P, np.nan), reachable=ok, reason=reason,
+                         bound=np.where(ok | (reason == 4), bound, np.nan))
+
+
+def _miss(rem, hh, g22, g33, g23, b2, b3, det, c1s, delta):
+    """Whether the spheres miss each other: the remainder ``rem = c1^2 - |h|^2`` is negative
+    beyond its rounding. ``h`` has the rounding error ``dh`` of the Gram solve (cancellation in
+    ``g33 b2 - g23 b3``, ``4 eps (|g33 b2| + |g23 b3|) |e2| / det`` and its twin) and of the
+    centres (``2 delta |h| sqrt((g22 + g33) / det)``), so ``rem`` is known to ``1e-12 c1^2 +
+    2 |h| dh``; compared squared, as in ``_fast._spheres``. Near-parallel centre differences
+    (two arms vertical when r1 = r2) make that large: the foot point is then refused by the
+    bound (reason 4) instead of being called a miss."""
+    ea = np.abs(g33 * b2) + np.abs(g23 * b3)
+    eb = np.abs(g22 * b3) + np.abs(g23 * b2)
+    dh2 = ((16.0 * _EPS * _EPS) * (ea * ea * g22 + eb * eb * g33) / det
+           + (4.0 * delta * delta) * hh * (g22 + g33)) / det
+    excess = -rem - 1e-12 * c1s
+    return (excess > 0.0) & (excess * excess > 8.0 * hh * dh2)
+
+
+def _closure_bound(P, S, cs, delta, cmin):
+    """First-order bound (mm) on the distance of ``P (..., 3)`` from the exact solution of the
+    spheres ``S (..., 3, 3)``, ``cs = c^2 (..., 3)``: ``sqrt(3) c1 c2 c3 / |det(u)| *
+    (max_i |rho_i| / (2 cmin) + delta)``, ``u_i = P - S_i``, ``rho_i = |u_i|^2 - c_i^2``
+    (see :func:`_reference_solve_forward`). The formula of ``_fast._closure_bound``."""
+    uu = P[..., None, :] - S
+    rho = np.einsum("...ik,...ik->...i", uu, uu) - cs
+    triple = np.einsum("...k,...k->...", uu[..., 0, :], np.cross(uu[..., 1, :], uu[..., 2, :]))
+    err = np.abs(rho).max(axis=-1) / (2.0 * cmin) + delta
+    return _SQRT3 * np.sqrt(cs[..., 0] * cs[..., 1] * cs[..., 2]) * err / np.abs(triple)
 
 
 def forward(theta: ArrayLike, chains: ChainArrays, *, unreachable: str = "raise") -> NDArray[np.float64]:
@@ -802,3 +883,64 @@ def conditioning(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Co
         smin = np.where(safe.all(-1), 1.0 / sv[..., 0], 0.0)
         cond = np.where(safe.all(-1) & (sv[..., -1] > 0), sv[..., 0] / sv[..., -1], np.inf)
     return Conditioning(cond=cond, sigma_min=smin, sigma_max=smax, parallel=parallel, serial=serial)
+
+
+#: Default of ``--max-amplification`` (mm of tool per mm of driven-arm error): poses above it
+#: are "near singular". Over the README's workspace grid of the paper's robot (y -560 to -400,
+#: x, z +-400 mm, 5 mm; 335,449 reachable points) the median is 3.3 and 94.4 % lie below 15;
+#: every exact error of ``paper-table2`` above 10x the grid's median (5.3 mm) is at a pose
+#: above 15 (the largest below it: 41.7 mm), see ``tests/test_singular.py``.
+DEFAULT_MAX_AMPLIFICATION = 15.0
+
+
+@dataclass(frozen=True)
+class Amplification:
+    """How much the pose amplifies errors (see :func:`amplification`).
+
+    Attributes
+    ----------
+    length : ndarray, (...), mm/mm
+        Largest tool displacement per mm of error along the driven arms, ``sigma_max(U^-1)``
+        with ``U`` the unit arm directions. Every length error (arm lengths, platform radii,
+        joint clearances as equivalent lengths) acts through it with a weight of at most 1;
+        inf at a parallel (type-II) singularity. 1 is the best possible (orthogonal arms).
+    joint : ndarray, (...), mm/rad
+        Largest tool displacement per rad of driving-joint error, ``sigma_max(dT/dtheta)``
+        (at most ``a`` times ``length``).
+    """
+
+    length: NDArray[np.float64]
+    joint: NDArray[np.float64]
+
+    def near_singular(self, max_amplification: float = DEFAULT_MAX_AMPLIFICATION) -> NDArray[np.bool_]:
+        """``length > max_amplification`` (NaN, at unreachable poses, is not near singular)."""
+        if not (max_amplification >= 1.0):
+            raise ValueError(f"max_amplification: expected a number >= 1 (mm/mm), got {max_amplification!r}")
+        return self.length > max_amplification
+
+
+def amplification(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Amplification:
+    """Error amplification of the poses ``(points (..., 3) mm, theta (..., 3) rad)``: the closed
+    loop's ``dT = U^-1 (length errors along the arms)`` and ``dT/dtheta``.
+
+    ``theta`` must be the driving angles of ``points`` on ``chains`` (e.g. ``inverse(points)``);
+    NaN rows give NaN. Cost: two batched 3 x 3 SVDs.
+    """
+    u = loop_vectors(points, theta, chains)
+    t = elbow_tangents(theta, chains)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        un = u / np.linalg.norm(u, axis=-1, keepdims=True)
+        # U^-1 = C / det U, C's columns the cross products of the rows of U: finite even at a
+        # singular pose, so no inverse is formed and det U = 0 gives inf
+        C = np.stack([np.cross(un[..., 1, :], un[..., 2, :]), np.cross(un[..., 2, :], un[..., 0, :]),
+                      np.cross(un[..., 0, :], un[..., 1, :])], axis=-1)
+        det = np.abs(np.einsum("...k,...k->...", un[..., 0, :], C[..., :, 0]))
+        finite = np.isfinite(C).all(axis=(-2, -1)) & np.isfinite(det)
+        C = np.where(finite[..., None, None], C, 0.0)
+        # dT/dtheta = -U^-1 diag(w), w_i = -u_i . t_i / |u_i| (the loop f_i = |T - S_i|^2 - c_i^2)
+        w = np.where(finite[..., None], np.einsum("...ik,...ik->...i", un, t), 0.0)
+        s_len = np.linalg.svd(C, compute_uv=False)[..., 0]
+        s_joint = np.linalg.svd(C * w[..., None, :], compute_uv=False)[..., 0]
+        length = np.where(finite, s_len / det, np.nan)
+        joint = np.where(finite, s_joint / det, np.nan)
+    return Amplification(length=length, joint=joint)
