@@ -155,7 +155,7 @@ def test_singular_pose_names_the_row(tmp_path, capsys):
     for args in (["errors", "--model", "linear"], ["sensitivity", "--model", "linear"], ["clearance"]):
         assert run(*args, "--in", inp, "--out", tmp_path / "o.csv") == 1
         err = capsys.readouterr().err
-        assert "parallel-singular" in err and "data row 2 (line 3)" in err and "data row 1" not in err
+        assert "parallel (type-II) singularity" in err and "data row 2 (line 3)" in err and "data row 1" not in err
     # with an unreachable row before it (allowed), the singular row is still named correctly
     inp = write(tmp_path, "x_mm,y_mm,z_mm\n0,-2000,0\n0,-500,0\n0,-600,0\n")
     for args in (["errors", "--model", "linear"], ["sensitivity", "--model", "linear"], ["clearance"]):

@@ -8,10 +8,15 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..exceptions import InputFileError, UnreachableError
+from ..exceptions import DeltaCompError, InputFileError, SingularPoseError, UnreachableError
 from ..geometry import BUILTIN_ROBOTS, DeltaRobot, load_robot
 from ..io import CsvTable, check_output_file, read_csv
-from ..kinematics import FORWARD_REASONS, describe_chain_reasons
+from ..kinematics import (
+    DEFAULT_MAX_AMPLIFICATION,
+    FORWARD_REASONS,
+    amplification,
+    describe_chain_reasons,
+)
 
 POINT_COLUMNS = ["x_mm", "y_mm", "z_mm"]
 THETA_COLUMNS = ["theta1_deg", "theta2_deg", "theta3_deg"]
@@ -109,3 +114,68 @@ def unreachable_rows_error(
     ) + ":\n  " + "\n  ".join(parts) + f"\n(no output written{'; ' + hint if hint else ''})"
     return UnreachableError(msg, indices=[(int(r),) for r in rows[:limit]], chains=chains,
                             reasons=reasons, count=len(rows))
+
+
+# --------------------------------------------------------------------------- near-singular poses
+SINGULAR_COLUMNS = ["amplification_mm_per_mm", "singular"]
+
+
+def add_singular_options(p: argparse.ArgumentParser, *, refuse: bool = True) -> None:
+    """``--max-amplification`` and (for commands that refuse near-singular rows) ``--allow-singular``."""
+    p.add_argument(
+        "--max-amplification", type=float, default=DEFAULT_MAX_AMPLIFICATION, metavar="X",
+        help="poses whose error amplification (largest tool displacement per mm of driven-arm "
+        f"error, mm/mm) exceeds X are near a parallel singularity (default {DEFAULT_MAX_AMPLIFICATION:g})")
+    if refuse:
+        p.add_argument(
+            "--allow-singular", action="store_true",
+            help="write near-singular rows too, with the columns amplification_mm_per_mm and "
+            "singular, instead of failing")
+
+
+def max_amplification(args: argparse.Namespace) -> float:
+    """The validated ``--max-amplification`` (a finite number >= 1, mm/mm)."""
+    x = args.max_amplification
+    if not (np.isfinite(x) and x >= 1.0):
+        raise DeltaCompError(f"--max-amplification: expected a finite number >= 1 (mm/mm), got {x!r}")
+    return float(x)
+
+
+def pose_amplification(robot: DeltaRobot, pts: NDArray, theta: NDArray, ok: NDArray) -> NDArray:
+    """``amplification(...).length`` (mm/mm) of ``robot`` at the rows ``ok`` of ``pts (n, 3)``
+    with their driving angles ``theta (n, 3)`` rad; NaN elsewhere."""
+    out = np.full(len(pts), np.nan)
+    if ok.any():
+        out[ok] = amplification(pts[ok], theta[ok], robot.chains()).length
+    return out
+
+
+def singular_rows_error(table: CsvTable, bad: NDArray, pts: NDArray, amp: NDArray, limit_x: float,
+                        *, what: str = "point", hint: bool = True, limit: int = 5) -> SingularPoseError:
+    """A :class:`SingularPoseError` naming the first data rows near a parallel singularity,
+    with their amplification (inf: the forward refused the pose, reason 4)."""
+    rows = np.flatnonzero(bad)
+    parts = []
+    for r in rows[:limit]:
+        v = ", ".join(f"{x:.6g}" for x in pts[r])
+        parts.append(f"{table.where(int(r))}: {what} ({v}): error amplification {amp[r]:.4g} mm/mm")
+    msg = (f"{len(rows)} of {len(table)} row(s) near a parallel (type-II) singularity "
+           f"(amplification > --max-amplification {limit_x:g} mm/mm; the static error there is "
+           "ill-posed)" + (f", first {limit} listed" if len(rows) > limit else "") + ":\n  "
+           + "\n  ".join(parts) + "\n(no output written"
+           + ("; --allow-singular writes them with a 'singular' column)" if hint else ")"))
+    return SingularPoseError(msg, indices=[(int(r),) for r in rows[:limit]], count=len(rows))
+
+
+def warn_singular(table: CsvTable, amp: NDArray, limit_x: float, *, limit: int = 3) -> None:
+    """One line on stderr naming the rows near a parallel singularity (commands that do not
+    refuse them, such as ``ik``)."""
+    import sys
+
+    bad = amp > limit_x
+    if not bad.any():
+        return
+    rows = np.flatnonzero(bad)
+    first = ", ".join(f"{table.where(int(r))} ({amp[r]:.4g} mm/mm)" for r in rows[:limit])
+    print(f"deltacomp: warning: {len(rows)} of {len(table)} row(s) near a parallel singularity "
+          f"(error amplification > {limit_x:g} mm/mm): {first}", file=sys.stderr)

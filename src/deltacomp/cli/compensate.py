@@ -17,12 +17,17 @@ from ..exceptions import ConvergenceError, UnreachableError
 from ..geometry import DeltaRobot
 from ..io import CsvTable, columns_from_arrays, write_csv
 from ._common import (
+    SINGULAR_COLUMNS,
     THETA_COLUMNS,
     add_io_options,
     add_robot_option,
+    add_singular_options,
+    max_amplification,
     numpy_for_small_input,
+    pose_amplification,
     read_points,
     robot_from_args,
+    singular_rows_error,
 )
 
 NOMINAL_COLUMNS = ["theta1_nominal_deg", "theta2_nominal_deg", "theta3_nominal_deg"]
@@ -77,6 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--allow-failures", action="store_true",
                    help="write failing rows too (converged=false, NaN where no command exists) "
                    "and a 'reason' column, instead of failing")
+    add_singular_options(p)
     p.set_defaults(func=run_compensate)
 
 
@@ -120,6 +126,16 @@ def run_compensate(args: argparse.Namespace) -> int:
     cannot = res.converged & ~np.isfinite(after).all(axis=-1)
     for r in np.flatnonzero(cannot):
         why[int(r)] = "the actual robot cannot assume the compensated command (exact model)"
+    # near a parallel singularity the robot is not controlled: the pose it takes at the desired
+    # point (the actual robot with the command; the nominal pose where no command exists)
+    limit = max_amplification(args)
+    have = np.isfinite(res.theta).all(axis=-1)
+    amp = pose_amplification(robot, pts, res.theta, have)
+    nominal_ok = ~have & np.isfinite(res.theta_nominal).all(axis=-1)
+    amp[nominal_ok] = pose_amplification(robot.nominal(), pts, res.theta_nominal, nominal_ok)[nominal_ok]
+    singular = amp > limit
+    if singular.any() and not args.allow_singular:
+        raise singular_rows_error(table, singular, pts, amp, limit)
     bad = res.failed | cannot
     if bad.any() and not args.allow_failures:
         raise _failure_error(table, pts, res, bad, why)
@@ -135,6 +151,9 @@ def run_compensate(args: argparse.Namespace) -> int:
     if args.allow_failures:
         names.append("reason")
         arrays.append(np.array([why.get(r, "converged") for r in range(len(pts))], dtype=object))
+    if args.allow_singular:
+        names += SINGULAR_COLUMNS
+        arrays += [amp, np.where(singular, "true", "false")]
     cols, rows = columns_from_arrays(table, names, arrays)
     write_csv(args.out, cols, rows)
     return 0

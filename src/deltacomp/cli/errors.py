@@ -29,12 +29,17 @@ from ..io import CsvTable, columns_from_arrays, write_csv
 from ..sensitivity import EXACT_METHODS, check_source, clearance_worst_case, rank_sources
 from ._common import (
     ALLOW_UNREACHABLE_HINT,
+    SINGULAR_COLUMNS,
     add_io_options,
     add_robot_option,
+    add_singular_options,
     check_outputs,
+    max_amplification,
     numpy_for_small_input,
+    pose_amplification,
     read_points,
     robot_from_args,
+    singular_rows_error,
     unreachable_rows_error,
 )
 
@@ -63,6 +68,7 @@ def _add_common(
         p.add_argument("--allow-unreachable", action="store_true",
                        help="write NaN and a 'reachable' column for points the robot cannot "
                        "reach instead of failing")
+    add_singular_options(p, refuse=allow_unreachable)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -113,7 +119,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="on", metavar="|".join(EXACT_METHODS),
                    help="exact model only: one-at-a-time contribution, on or off (default on)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.set_defaults(func=run_sources, allow_unreachable=False, offers_allow_unreachable=False)
+    p.set_defaults(func=run_sources, allow_unreachable=False, offers_allow_unreachable=False,
+                   allow_singular=False)
 
     p = sub.add_parser(
         "clearance",
@@ -158,26 +165,54 @@ def _time_axis(table: CsvTable) -> tuple[NDArray[np.float64], str]:
     return np.arange(1, len(table) + 1, dtype=float), "data row"
 
 
-def _reachable(robot: DeltaRobot, table: CsvTable, pts: NDArray, args, *, forward: bool) -> NDArray:
-    """Mask of usable rows; without ``--allow-unreachable`` an error naming the rows.
+#: Rows whose amplification exceeds this (mm/mm) are not evaluated by the linear models even
+#: under --allow-singular: their J_P is not invertible in floating point (error_models'
+#: singular test, |det| <= 1e-10 of its scale).
+_UNEVALUABLE_AMPLIFICATION = 1e9
+
+
+def _reachable(robot: DeltaRobot, table: CsvTable, pts: NDArray, args, *, forward: bool
+               ) -> tuple[NDArray, NDArray]:
+    """``(usable, amplification)``: the mask of rows to evaluate and each row's error
+    amplification (mm/mm, NaN where unreachable). Without ``--allow-unreachable`` an error
+    names the unreachable rows, without ``--allow-singular`` the near-singular ones.
 
     A row is usable when the nominal robot reaches the point (as in ``ik``) and, with
-    ``forward``, when the actual robot driven by those angles has a forward solution.
+    ``forward``, when the actual robot driven by those angles has a forward solution. The
+    amplification is the nominal pose's and, with ``forward``, the larger of it and the actual
+    pose's (inf where the actual forward refuses the pose as near singular, reason 4).
     """
-    res = robot.nominal().solve_inverse(pts)
+    nominal = robot.nominal()
+    res = nominal.solve_inverse(pts)
     ok = res.reachable
     hint = ALLOW_UNREACHABLE_HINT if getattr(args, "offers_allow_unreachable", True) else None
     if not ok.all() and not args.allow_unreachable:
         raise unreachable_rows_error(table, ~ok, pts, res.reason, what="point", hint=hint)
+    amp = pose_amplification(nominal, pts, res.theta, ok)
     if forward:
         fw = robot.solve_forward(np.where(ok[:, None], res.theta, 0.0))
-        bad = ok & ~fw.reachable
+        refused = ok & (fw.reason == 4)
+        bad = ok & ~fw.reachable & ~refused
         if bad.any() and not args.allow_unreachable:
             raise unreachable_rows_error(
                 table, bad, pts, fw.reason,
                 what="point (the actual robot driven by the nominal angles)", hint=hint)
-        ok = ok & fw.reachable
-    return ok
+        ok = ok & (fw.reachable | refused)
+        amp = np.fmax(amp, pose_amplification(robot, fw.points, res.theta, ok & fw.reachable))
+        amp[refused] = np.inf
+    limit = max_amplification(args)
+    singular = amp > limit
+    if singular.any() and not args.allow_singular:
+        raise singular_rows_error(table, singular, pts, amp, limit,
+                                  hint=getattr(args, "offers_allow_unreachable", True))
+    usable = ok & ~(amp > _UNEVALUABLE_AMPLIFICATION)
+    return usable, amp
+
+
+def _with_singular(args, names: list[str], arrays: list, amp: NDArray) -> None:
+    if args.allow_singular:
+        names += SINGULAR_COLUMNS
+        arrays += [amp, np.where(amp > args.max_amplification, "true", "false")]
 
 
 def _singular_rows(table: CsvTable, exc: SingularPoseError) -> DeltaCompError:
@@ -216,11 +251,12 @@ def run_errors(args: argparse.Namespace) -> int:
     if plot and args.paper_fits and not table.has("t_s"):
         raise DeltaCompError(f"--paper-fits: {table.source} has no t_s column (the fits are "
                              "functions of the paper's time)")
-    ok = _reachable(robot, table, pts, args, forward=(model == "exact" or plot is not None))
+    ok, amp = _reachable(robot, table, pts, args, forward=(model == "exact" or plot is not None))
     dP = _errors_at(robot, pts, ok, model, table)
     names = ["dx_mm", "dy_mm", "dz_mm", "err_mm"]
     arrays = [dP[:, 0], dP[:, 1], dP[:, 2], np.linalg.norm(dP, axis=-1)]
-    _with_reachable(args, names, arrays, ok)
+    _with_reachable(args, names, arrays, ok | (amp > _UNEVALUABLE_AMPLIFICATION))
+    _with_singular(args, names, arrays, amp)
     fig = None
     if plot:
         from ..plotting import plot_total_error
@@ -289,8 +325,8 @@ def run_sensitivity(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
     numpy_for_small_input(len(pts))
-    ok = _reachable(robot, table, pts, args, forward=False)
-    K = _coefficients(robot, pts, model, table)
+    ok, amp = _reachable(robot, table, pts, args, forward=False)
+    K = _coefficients(robot, pts, model, table, ok)
 
     # long format: for each row, each source, each chain (0 for dd)
     pairs = [(s, 0, 24) if s == "dd" else (s, i + 1, 3 * PER_CHAIN_SOURCES.index(s) + i)
@@ -309,13 +345,14 @@ def run_sensitivity(args: argparse.Namespace) -> int:
         k[:, 0], k[:, 1], k[:, 2],
         np.array([f"mm/{SOURCE_UNITS[s]}" for s, _, _ in pairs] * n, dtype=object),
     ]
-    _with_reachable(args, names, arrays, ok[rows_idx])
+    _with_reachable(args, names, arrays, (ok | (amp > _UNEVALUABLE_AMPLIFICATION))[rows_idx])
+    _with_singular(args, names, arrays, amp[rows_idx])
     fig = None
     if plot:
         from ..plotting import plot_transfer_coefficients
 
         fig = _models_figure(
-            table, model, K, LINEAR_MODELS, lambda m: _coefficients(robot, pts, m, table),
+            table, model, K, LINEAR_MODELS, lambda m: _coefficients(robot, pts, m, table, ok),
             lambda t, coeffs, f: plot_transfer_coefficients(t, coeffs, args.plot_source, fig=f))
     cols, rows = columns_from_arrays(long, names, arrays)
     write_csv(args.out, cols, rows)
@@ -323,11 +360,15 @@ def run_sensitivity(args: argparse.Namespace) -> int:
     return 0
 
 
-def _coefficients(robot: DeltaRobot, pts: NDArray, model: str, table: CsvTable) -> NDArray:
+def _coefficients(robot: DeltaRobot, pts: NDArray, model: str, table: CsvTable,
+                  ok: NDArray) -> NDArray:
+    """K at the rows ``ok`` (NaN elsewhere)."""
+    sub = np.where(ok[:, None], pts, pts[np.argmax(ok)] if ok.any() else 0.0)
     try:
-        return transfer_coefficients(robot, pts, model, unreachable="nan")
+        K = transfer_coefficients(robot, sub, model, unreachable="nan")
     except SingularPoseError as exc:
         raise _singular_rows(table, exc) from None
+    return np.where(ok[:, None, None], K, np.nan)
 
 
 # ============================================================================ sources
@@ -394,7 +435,7 @@ def run_clearance(args: argparse.Namespace) -> int:
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
     numpy_for_small_input(len(pts))
-    ok = _reachable(robot, table, pts, args, forward=False)
+    ok, amp = _reachable(robot, table, pts, args, forward=False)
     try:
         W = clearance_worst_case(robot, pts, revolute_mm=rev, spherical_mm=sph,
                                  spherical_ends=args.spherical_ends, unreachable="nan")
@@ -404,7 +445,8 @@ def run_clearance(args: argparse.Namespace) -> int:
              "spherical_err_mm", "paper_equiv_err_mm", "linear_equiv_err_mm"]
     arrays = [W.worst_mm, W.worst_xyz_mm[:, 0], W.worst_xyz_mm[:, 1], W.worst_xyz_mm[:, 2],
               W.revolute_mm, W.spherical_mm, W.paper_equivalent_mm, W.linear_equivalent_mm]
-    _with_reachable(args, names, arrays, ok)
+    _with_reachable(args, names, arrays, ok | (amp > _UNEVALUABLE_AMPLIFICATION))
+    _with_singular(args, names, arrays, amp)
     cols, rows = columns_from_arrays(table, names, arrays)
     write_csv(args.out, cols, rows)
     return 0

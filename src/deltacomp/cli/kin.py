@@ -10,10 +10,15 @@ from ..io import columns_from_arrays, write_csv
 from ..trajectory import paper_times, paper_trajectory
 from ._common import (
     POINT_COLUMNS,
+    SINGULAR_COLUMNS,
     THETA_COLUMNS,
     add_io_options,
     add_robot_option,
+    add_singular_options,
+    max_amplification,
     numpy_for_small_input,
+    pose_amplification,
+    warn_singular,
     read_angles,
     read_points,
     robot_from_args,
@@ -36,6 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also write the passive angles theta{i}2_deg, theta{i}3_deg of each chain")
     p.add_argument("--allow-unreachable", action="store_true",
                    help="write NaN angles and a 'reachable' column instead of failing")
+    add_singular_options(p, refuse=False)
+    p.add_argument("--amplification", action="store_true",
+                   help="also write amplification_mm_per_mm and singular (rows near a parallel "
+                   "singularity are always named on stderr)")
     p.set_defaults(func=run_ik)
 
     p = sub.add_parser(
@@ -75,8 +84,14 @@ def run_ik(args: argparse.Namespace) -> int:
     if args.allow_unreachable:
         names.append("reachable")
         arrays.append(np.where(res.reachable, "true", "false"))
+    limit = max_amplification(args)
+    amp = pose_amplification(robot, pts, res.theta, res.reachable)
+    if args.amplification:
+        names += SINGULAR_COLUMNS
+        arrays += [amp, np.where(amp > limit, "true", "false")]
     cols, rows = columns_from_arrays(table, names, arrays)
     write_csv(args.out, cols, rows)
+    warn_singular(table, amp, limit)
     return 0
 
 
