@@ -183,7 +183,7 @@ def test_flip_point_in_other_commands(tmp_path, capsys, cmd):
 def test_grid_errors_above_10x_median_are_flagged():
     """The README's workspace grid (y -560..-400, x, z +-400 mm), here at 10 mm (the 5 mm grid
     of the issue: 3,950 errors above 10x the median, all flagged at the default threshold;
-    the largest unflagged 41.7 mm): with paper-table2 no exact or linear error above 10x the
+    the largest unflagged 36.2 mm, benchmarks/singular.py): with paper-table2 no exact or linear error above 10x the
     grid's median passes without a near-singular flag. Before, 1.2-1.3 % of the points had
     exact |dP| > 50 mm, up to 790 mm, in the shell 397.6-408.9 mm from (0, -200, 0)."""
     ax = np.arange(-400.0, 400.1, 10.0)
@@ -209,3 +209,30 @@ def test_grid_errors_above_10x_median_are_flagged():
     # the flagged points are the shell around the singular sphere, a few % of the grid
     assert 0.01 < flag.mean() < 0.1
     assert np.all(np.abs(dist[exact > 50] - 400) < 15)
+
+
+def test_calibration_names_near_singular_measured_poses_and_never_plans_one(tmp_path, capsys):
+    """Planned poses stay below the default amplification; a measured pose near the singular
+    sphere (2 % inside the flip point) is named on stderr and counted in the report."""
+    poses = tmp_path / "poses.csv"
+    assert _run("calibrate", "plan", "--n", "30", "--out", poses) == 0
+    th = np.radians(np.genfromtxt(poses, delimiter=",", names=True)[["theta1_deg", "theta2_deg",
+                                                                     "theta3_deg"]].tolist())
+    paper = dc.DeltaRobot.paper()
+    amp = kin.amplification(paper.forward(th), th, paper.chains()).length
+    assert amp.max() <= kin.DEFAULT_MAX_AMPLIFICATION
+    text = poses.read_text().splitlines()
+    near = [-45.0 * 0.98, -500.0, -260.0 * 0.98]  # amplification 22 (paper), 30 (paper-table2)
+    flip = np.degrees(paper.inverse(near))
+    text.append("31," + ",".join(repr(float(v)) for v in [*flip, *near]))
+    poses.write_text("\n".join(text) + "\n")
+    meas, out, rep = tmp_path / "meas.csv", tmp_path / "cal.toml", tmp_path / "rep.json"
+    assert _run("simulate-measurements", "--robot", "paper-table2", "--poses", poses, "--noise-mm",
+                "0.01", "--out", meas) == 0
+    capsys.readouterr()
+    assert _run("calibrate", "--in", meas, "--out", out, "--report", rep) == 0
+    assert "position row 31" in capsys.readouterr().err
+    import json
+
+    ns = json.loads(rep.read_text())["near_singular"]
+    assert ns["count"] == 1 and ns["first"][0]["amplification_mm_per_mm"] > 15

@@ -378,33 +378,28 @@ def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
     rem = c1s - hh
     s = math.sqrt((rem if rem > 0.0 else 0.0) / det)
     s = -sig * s
-    # a miss only beyond the rounding of rem (kinematics._miss): squared, to need no sqrt
+    # a miss only beyond the rounding of rem (kinematics._miss), squared and multiplied out:
+    # no sqrt, no division
     ea = abs(g33 * b2) + abs(g23 * b3)
     eb = abs(g22 * b3) + abs(g23 * b2)
-    dh2 = ((16.0 * _EPS * _EPS) * (ea * ea * g22 + eb * eb * g33) / det
-           + (4.0 * delta * delta) * hh * (g22 + g33)) / det
     excess = -rem - 1e-12 * c1s
-    miss = excess > 0.0 and excess * excess > 8.0 * hh * dh2
+    miss = excess > 0.0 and (excess * excess) * (det * det) > (8.0 * hh) * (
+        (16.0 * _EPS * _EPS) * (ea * ea * g22 + eb * eb * g33)
+        + ((4.0 * delta * delta) * hh * (g22 + g33)) * det)
     px = (s1x + hx) + s * nx
     py = (s1y + hy) + s * ny
     pz = (s1z + hz) + s * nz
-    # loop closure: arm residuals and the conditioning of the pose (_closure_bound)
-    u1x = px - s1x
-    u1y = py - s1y
-    u1z = pz - s1z
-    u2x = px - s2x
-    u2y = py - s2y
-    u2z = pz - s2z
-    u3x = px - s3x
-    u3y = py - s3y
-    u3z = pz - s3z
-    r1 = abs((u1x * u1x + u1y * u1y + u1z * u1z) - c1s)
-    r2 = abs((u2x * u2x + u2y * u2y + u2z * u2z) - c2s)
-    r3 = abs((u3x * u3x + u3y * u3y + u3z * u3z) - c3s)
-    triple = (u1x * (u2y * u3z - u2z * u3y) + u1y * (u2z * u3x - u2x * u3z)
-              + u1z * (u2x * u3y - u2y * u3x))
-    bound = ccc * (max(r1, max(r2, r3)) * hcmin + delta) / abs(triple)
-    code = 0 if bound <= tol else 4
+    # loop closure (kinematics._closure_bound) in the frame of the solution, where it is cheap:
+    # u1 = h + s n with h in the plane of e2, e3 and n normal to it, u_k = u1 - e_k, so
+    # |u1|^2 - c1^2 = |h|^2 + s^2 |n|^2 - c1^2, |u_k|^2 - c_k^2 = that + 2 (b_k - h . e_k), and
+    # det(u1, u2, u3) = u1 . (e2 x e3) = s |n|^2 (what the rounding of forming P adds is in delta)
+    r1 = (hh - c1s) + (s * s) * det
+    r2 = r1 + 2.0 * (b2 - (hx * e2x + hy * e2y + hz * e2z))
+    r3 = r1 + 2.0 * (b3 - (hx * e3x + hy * e3y + hz * e3z))
+    rmax = max(abs(r1), max(abs(r2), abs(r3)))
+    triple = abs(s) * det
+    bound = ccc * (rmax * hcmin + delta) / triple
+    code = 0 if ccc * (rmax * hcmin + delta) <= tol * triple else 4
     code = 1 if (miss or not (abs(rem) < math.inf)) else code
     # degenerate: elbow centres collinear or coincident within their rounding delta
     code = 2 if not (det > (16.0 * delta * delta) * (g22 + g33)) else code

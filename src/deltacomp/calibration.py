@@ -60,7 +60,9 @@ from .exceptions import (
 from .geometry import PER_CHAIN_SOURCES, DeltaRobot, ErrorParams
 from .io import CsvTable, read_csv
 from .kinematics import (
+    DEFAULT_MAX_AMPLIFICATION,
     FORWARD_REASONS,
+    amplification,
     as_batch3,
     conditioning,
     describe_chain_reasons,
@@ -1614,7 +1616,9 @@ def _good_poses(nominal: DeltaRobot, pts: NDArray[np.float64], max_cond: float):
     ok = res.reachable.copy()
     if ok.any():
         c = conditioning(pts[ok], res.theta[ok], nominal.chains())
-        ok[np.flatnonzero(ok)[~(c.cond < max_cond)]] = False
+        amp = amplification(pts[ok], res.theta[ok], nominal.chains()).length
+        # never plan a near-singular pose (issue 16), whatever max_cond allows
+        ok[np.flatnonzero(ok)[~((c.cond < max_cond) & (amp <= DEFAULT_MAX_AMPLIFICATION))]] = False
     return res.theta, ok
 
 

@@ -30,7 +30,8 @@ from ..calibration import (
 )
 from ..exceptions import DeltaCompError, InputFileError, ParameterError
 from ..io import atomic_write_text, columns_from_arrays, read_csv, write_csv
-from ._common import THETA_COLUMNS, add_robot_option, check_outputs, robot_from_args
+from ..kinematics import amplification
+from ._common import THETA_COLUMNS, add_robot_option, add_singular_options, check_outputs, robot_from_args
 
 PAIR_COLUMNS = DISTANCE_COLUMNS[:6]  # thetaA1_deg..thetaA3_deg, thetaB1_deg..thetaB3_deg
 
@@ -64,6 +65,7 @@ def _add_fit_options(p: argparse.ArgumentParser, *, required: bool) -> None:
                    "(default a/4)")
     p.add_argument("--outlier-probability", type=float, default=1e-4,
                    help="false-alarm probability per row of the outlier test (default 0.0001)")
+    add_singular_options(p, refuse=False)
     p.add_argument("--compare-error-map", action="store_true",
                    help="add a 5-fold comparison of the error map with the calibrated model to the "
                    "report (position rows)")
@@ -224,6 +226,7 @@ def run_fit(args: argparse.Namespace) -> int:
         max_deviation_mm=args.max_deviation_mm, outlier_probability=args.outlier_probability,
     )
     report = res.to_dict()
+    report["near_singular"] = _near_singular_poses(res.robot, meas, args.max_amplification)
     report["robot_in"] = str(args.robot)
     report["measurements"] = {"files": list(args.inp), "position_rows": meas.n_positions,
                               "distance_rows": meas.n_distances}
@@ -253,12 +256,40 @@ def run_fit(args: argparse.Namespace) -> int:
 
         written += [str(f) for f in save_figure(fig, args.plot)]
     print(res.summary())
+    ns = report["near_singular"]
+    if ns["count"]:
+        print(f"warning: {ns['count']} measured pose(s) near a parallel singularity (error "
+              f"amplification > {ns['max_amplification_mm_per_mm']:g} mm/mm on the calibrated robot): "
+              + ", ".join(f"{p['where']} ({p['amplification_mm_per_mm']:.4g} mm/mm)"
+                          for p in ns["first"]), file=sys.stderr)
     if args.compare_error_map:
         c = report["error_map_comparison"]
         print(f"error map vs model (5-fold, held-out rows): map RMS {c['map_rms_mm']:.4g} mm, "
               f"model RMS {c['model_rms_mm']:.4g} mm")
     print("wrote " + ", ".join(written))
     return 0
+
+
+def _near_singular_poses(robot, meas, limit_x: float, *, listed: int = 5) -> dict:
+    """The measured poses (position rows, and both poses of distance rows) at which ``robot``
+    is near a parallel singularity: count and the first ``listed`` with their amplification."""
+    if not (np.isfinite(limit_x) and limit_x >= 1.0):
+        raise DeltaCompError(f"--max-amplification: expected a finite number >= 1 (mm/mm), got {limit_x!r}")
+    th = meas.all_theta
+    fw = robot.solve_forward(th)
+    amp = np.full(len(th), np.inf)  # refused by the forward (reason 4): near singular
+    ok = fw.reachable
+    amp[ok] = amplification(fw.points[ok], th[ok], robot.chains()).length
+    n, m = meas.n_positions, meas.n_distances
+    kinds = ["position row"] * n + ["distance row (pose A)"] * m + ["distance row (pose B)"] * m
+    rows = list(range(1, n + 1)) + list(range(1, m + 1)) * 2
+    bad = np.flatnonzero(amp > limit_x)
+    return {
+        "max_amplification_mm_per_mm": float(limit_x),
+        "count": int(bad.size),
+        "first": [{"where": f"{kinds[i]} {rows[i]}", "amplification_mm_per_mm": float(amp[i])}
+                  for i in bad[:listed]],
+    }
 
 
 # --------------------------------------------------------------------------- plan
