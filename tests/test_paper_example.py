@@ -95,8 +95,9 @@ def test_appendix_a_exact(job):
 def test_summary_json(job):
     out, _ = job
     s = json.loads((out / "summary.json").read_text())
-    assert set(s) == {"paper", "linear", "exact"}
-    for m, v in s.items():
+    assert set(s) == {"paper", "linear", "exact", "singularity"}
+    for m in ("paper", "linear", "exact"):
+        v = s[m]
         assert set(v) == SUMMARY_KEYS, m
         for k in ("theta1_start_deg", "theta1_end_deg", "theta1_compensated_start_deg",
                   "theta1_compensated_end_deg"):
@@ -203,7 +204,7 @@ def test_existing_folder_keeps_other_files(ex, tmp_path, monkeypatch):
     (out / "summary.json").write_text("old")
     pe.write_paper_outputs(ex, out)
     assert (out / "notes.txt").read_text() == "mine"
-    assert json.loads((out / "summary.json").read_text()).keys() == {"paper", "linear", "exact"}
+    assert json.loads((out / "summary.json").read_text()).keys() == {"paper", "linear", "exact", "singularity"}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
 
 
@@ -214,3 +215,47 @@ def test_bad_output_folder(ex, tmp_path):
     f.write_text("x")
     with pytest.raises(dc.DeltaCompError, match="not a folder"):
         pe.write_paper_outputs(ex, f)
+
+
+def test_distance_from_the_singular_poses(job, ex):
+    """summary.json's ``singularity``: the path's largest error amplification (nominal robot) and
+    its distance from the sphere |p - (0, -a, 0)| = c, recomputed independently."""
+    out, text = job
+    sg = json.loads((out / "summary.json").read_text())["singularity"]
+    assert sg == json.loads(json.dumps(ex.singularity()))
+    sph = sg["singular_sphere"]
+    assert sph["centre_mm"] == [0.0, -200.0, 0.0] and sph["radius_mm"] == 400.0 and "r1 = r2" in sph["applies"]
+    # the path: x = 30 sin, y = -500 - 20 t, z = 30 - 30 cos; |p - (0, -200, 0)| is largest at t = 3 s,
+    # (0, -560, 0), 360 mm from the centre: 40 mm inside the sphere
+    P = paper_trajectory(np.arange(31) * 0.1)
+    d = 400.0 - np.linalg.norm(P - [0.0, -200.0, 0.0], axis=1)
+    assert sg["min_distance_to_singular_sphere_mm"] == pytest.approx(d.min(), abs=1e-9)
+    assert sg["min_distance_to_singular_sphere_mm"] == pytest.approx(40.0, abs=1e-9)
+    assert sg["min_distance_at_t_s"] == 3.0 and sg["path_inside_sphere"] is True
+    assert sg["sphere_circle_at_path_heights"]["radius_mm"] == pytest.approx(
+        [np.sqrt(400**2 - 300**2), np.sqrt(400**2 - 360**2)])
+    # amplification sigma_max(U^-1), U the unit arm directions, from the independent inverse and
+    # the sphere centres of eq. (6) (r1 = r2, d = 0): R_y(alpha) (a cos th, -a sin th, 0)
+    al = np.radians([0.0, 120.0, 240.0])
+    amps = []
+    for p in P:
+        th = np.asarray(paper_inverse(p))
+        S = np.stack([200 * np.cos(th) * np.cos(al), -200 * np.sin(th), -200 * np.cos(th) * np.sin(al)], axis=1)
+        u = p - S
+        assert np.allclose(np.linalg.norm(u, axis=1), 400.0)
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        amps.append(np.linalg.svd(np.linalg.inv(u), compute_uv=False)[0])
+    assert sg["max_amplification_mm_per_mm"] == pytest.approx(max(amps), rel=1e-9)
+    assert 1.0 < sg["min_amplification_mm_per_mm"] < sg["max_amplification_mm_per_mm"] < 15.0
+    assert sg["near_singular_points"] == 0 and sg["near_singular_threshold_mm_per_mm"] == 15.0
+    # the lowest point is the closest to the sphere and the worst conditioned
+    assert sg["max_amplification_at_t_s"] == 3.0
+    # toward the sphere the amplification passes the threshold only close to it
+    assert 0.0 < sg["threshold_distance_from_sphere_mm"] < sg["min_distance_to_singular_sphere_mm"]
+    # printed and in the report, with the meaning for a working volume
+    assert f"{sg['max_amplification_mm_per_mm']:.2f} mm/mm" in text and "40.0 mm at t = 3.0 s" in text
+    assert sg["meaning"] in text
+    h = (out / "report.html").read_text()
+    assert "How far the path stays from the singular poses" in h
+    assert f"{sg['max_amplification_mm_per_mm']:.2f} mm/mm" in h and "40.0 mm at t = 3.0 s" in h
+    assert "working volume" in h and "deltacomp workspace" in h

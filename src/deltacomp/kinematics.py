@@ -887,7 +887,8 @@ def conditioning(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Co
 
 #: Default of ``--max-amplification`` (mm of tool per mm of driven-arm error): poses above it
 #: are "near singular". Over the README's workspace grid of the paper's robot (y -560 to -400,
-#: x, z +-400 mm, 5 mm; 335,449 reachable points) the median is 3.3 and 94.3 % lie below 15;
+#: x, z +-400 mm, 5 mm; 335,449 reachable points) the median is 3.3; 95.7 % lie below 15, and
+#: 94.3 % on both the nominal pose and the pose of ``paper-table2``;
 #: every exact error of ``paper-table2`` above 10x the grid's median (5.3 mm) is at a pose
 #: above 15 (the largest below it: 36.2 mm). ``benchmarks/singular.py``, ``tests/test_singular.py``.
 DEFAULT_MAX_AMPLIFICATION = 15.0

@@ -7,7 +7,8 @@ paper's fitted curves (Fig. 9), the tool positions before and after (Figs. 10, 1
 and where the tool of a robot that really has Table 2's errors goes when it is compensated with
 the paper's model (the exact actual robot driven with the paper-compensated angles).
 :func:`write_paper_outputs` writes the figures, the Appendix A tables, ``summary.json`` and a
-self-contained ``report.html`` that sets the paper's published values beside ours.
+self-contained ``report.html`` that sets the paper's published values beside ours. Both also say
+how far the path stays from the parallel (type-II) singularities (:meth:`PaperExample.singularity`).
 
 The paper's published Appendix A ships as package data (``deltacomp/data/appendix_a.csv``) and
 is read by :func:`load_published_appendix_a`.
@@ -41,7 +42,9 @@ from .error_models import MODELS, parameter_names, position_error, transfer_coef
 from .exceptions import DeltaCompError
 from .geometry import DeltaRobot
 from .io import read_csv, write_csv
+from .kinematics import DEFAULT_MAX_AMPLIFICATION, amplification, solve_inverse
 from .trajectory import paper_times, paper_trajectory
+from .workspace import singular_sphere
 
 __all__ = [
     "APPENDIX_COLUMNS",
@@ -213,6 +216,89 @@ class PaperExample:
                 "residual_after_max_mm": float(ra.max()),
                 "residual_after_rms_mm": float(np.sqrt(np.mean(ra**2))),
             }
+        return out
+
+    def singularity(self, max_amplification: float = DEFAULT_MAX_AMPLIFICATION) -> dict[str, object]:
+        """How far the path stays from the parallel (type-II) singularities of the nominal robot
+        (the ``singularity`` entry of ``summary.json``).
+
+        Returns
+        -------
+        dict
+            ``max_amplification_mm_per_mm`` (and its time ``..._at_t_s``, and the smallest
+            value): :func:`deltacomp.kinematics.amplification` along the path, mm of tool per mm
+            of driven-arm error; ``max_joint_amplification_mm_per_rad``; ``near_singular_points``
+            (above ``max_amplification``). For a robot with ``r1 = r2``
+            (:func:`deltacomp.workspace.singular_sphere`): the sphere, the smallest distance
+            ``| |p - centre| - radius |`` of the path points from it (mm) and when, whether every
+            point is inside it, the radius of the circle it cuts at the path's highest and lowest
+            y (mm), and ``threshold_distance_from_sphere_mm``: going from the closest path point
+            straight toward the sphere (0.01 mm steps), how far from the sphere the amplification
+            first exceeds ``max_amplification``. ``meaning``: one sentence for a user.
+        """
+        nominal = self.robot.nominal()
+        ch = nominal.chains()
+        P, t = self.ideal, self.t_s
+        amp = amplification(P, self.theta_nominal, ch)
+        k = int(np.argmax(amp.length))
+        out: dict[str, object] = {
+            "robot": "nominal (the paper's geometry, without Table 2's errors)",
+            "max_amplification_mm_per_mm": float(amp.length[k]),
+            "max_amplification_at_t_s": float(np.round(t[k], 12)),
+            "min_amplification_mm_per_mm": float(amp.length.min()),
+            "max_joint_amplification_mm_per_rad": float(amp.joint.max()),
+            "near_singular_threshold_mm_per_mm": float(max_amplification),
+            "near_singular_points": int(np.sum(amp.length > max_amplification)),
+            "path_max_axis_distance_mm": float(np.hypot(P[:, 0], P[:, 2]).max()),
+            "singular_sphere": None,
+        }
+        sph = singular_sphere(nominal)
+        if sph is None:
+            out["meaning"] = (
+                f"Along the path a 1 mm error of a driven arm moves the tool at most "
+                f"{amp.length[k]:.3g} mm (near singular above {max_amplification:g}); the robot has "
+                "no common singular sphere (r1 != r2), see deltacomp workspace for its singular poses.")
+            return out
+        centre, radius = sph
+        to_c = np.linalg.norm(P - centre, axis=-1)
+        dist = np.abs(to_c - radius)
+        j = int(np.argmin(dist))
+        ys = np.array([P[:, 1].max(), P[:, 1].min()])
+        circle = [float(np.sqrt(max(radius**2 - (y - centre[1]) ** 2, 0.0))) for y in ys]
+        # from the closest point straight toward the sphere
+        u = (P[j] - centre) / to_c[j] * (1.0 if to_c[j] < radius else -1.0)
+        steps = np.arange(0.0, dist[j] + 1e-9, 0.01)
+        ray = P[j] + steps[:, None] * u
+        inv = solve_inverse(ray, ch)
+        ok = inv.reachable
+        ray_amp = np.full(len(ray), np.inf)
+        ray_amp[ok] = amplification(ray[ok], inv.theta[ok], ch).length
+        over = np.flatnonzero(~(ray_amp <= max_amplification))
+        thr = float(dist[j] - steps[over[0]]) if over.size else 0.0
+        out.update({
+            "singular_sphere": {
+                "centre_mm": [float(v) for v in centre], "radius_mm": radius,
+                "applies": "r1 = r2 on every chain: a vertical driving arm puts its chain's sphere "
+                           "centre at (0, -a - d, 0), so where two arms are vertical at once two "
+                           "spheres coincide (a parallel, type-II singularity) on this sphere"},
+            "min_distance_to_singular_sphere_mm": float(dist[j]),
+            "min_distance_at_t_s": float(np.round(t[j], 12)),
+            "path_inside_sphere": bool(np.all(to_c < radius)),
+            "sphere_circle_at_path_heights": {"y_mm": [float(v) for v in ys], "radius_mm": circle},
+            "threshold_distance_from_sphere_mm": thr,
+        })
+        out["meaning"] = (
+            f"The path stays {dist[j]:.1f} mm {'inside' if to_c[j] < radius else 'outside'} the "
+            f"singular sphere |p - ({centre[0]:g}, {centre[1]:g}, {centre[2]:g})| = {radius:g} mm "
+            f"(closest at t = {t[j]:.1f} s) and a 1 mm driven-arm error moves its tool at most "
+            f"{amp.length[k]:.3g} mm (near singular: above {max_amplification:g} mm/mm). For a "
+            f"working volume that sphere is the limit to keep clear of: it cuts the planes "
+            f"y = {ys[0]:g} and {ys[1]:g} mm in circles of radius {circle[0]:.0f} and {circle[1]:.0f} "
+            f"mm around the Y axis and closes at y = {centre[1] - radius:g} mm; approaching it the "
+            f"amplification grows without bound (from the closest path point it passes "
+            f"{max_amplification:g} mm/mm {thr:.1f} mm before the sphere). How wide that band is "
+            "depends on the direction, and only parts of the sphere are singular: deltacomp "
+            "workspace maps both.")
         return out
 
     def reached_stats(self) -> dict[str, dict[str, object]]:
@@ -591,6 +677,33 @@ def _report_html(ex: PaperExample, pngs: dict[str, bytes]) -> str:
     add(_table(["Model", "compensated t = 0 (deg)", "compensated t = 3 s (deg)", "error before max (mm)",
                 "RMS (mm)", "residual after max (mm)", "RMS (mm)", "iterations (max)"], rows))
 
+    # ---- singular poses
+    sg = ex.singularity()
+    add("<h2>How far the path stays from the singular poses (summary.json: singularity)</h2>")
+    rows = [["largest error amplification along the path (nominal robot)",
+             f"{_f(sg['max_amplification_mm_per_mm'])} mm/mm at t = {_f(sg['max_amplification_at_t_s'], 1)} s "
+             f"(smallest {_f(sg['min_amplification_mm_per_mm'])}; near singular above "
+             f"{sg['near_singular_threshold_mm_per_mm']:g})"],
+            ["largest joint amplification", f"{_f(sg['max_joint_amplification_mm_per_rad'], 1)} mm/rad"]]
+    sph = sg["singular_sphere"]
+    if sph is not None:
+        cen = ", ".join(f"{v:g}" for v in sph["centre_mm"])
+        rows += [[f"smallest distance from the sphere |p - ({cen})| = {sph['radius_mm']:g} mm",
+                  f"{_f(sg['min_distance_to_singular_sphere_mm'], 1)} mm at t = "
+                  f"{_f(sg['min_distance_at_t_s'], 1)} s "
+                  f"({'every point inside' if sg['path_inside_sphere'] else 'not all points inside'})"],
+                 ["radius of the sphere's circle at y = "
+                  + " / ".join(f"{v:g}" for v in sg["sphere_circle_at_path_heights"]["y_mm"]) + " mm",
+                  " / ".join(_f(v, 1) for v in sg["sphere_circle_at_path_heights"]["radius_mm"])
+                  + f" mm (the path: within {_f(sg['path_max_axis_distance_mm'], 1)} mm of the Y axis)"]]
+    add(_table(["Quantity", "Value"], rows))
+    add("<p>The error amplification is the largest tool displacement per mm of error along the "
+        "driven arms (mm/mm, infinite at a parallel singularity, where the platform gains a "
+        "freedom). " + ("The sphere applies since " + html.escape(sph["applies"]) + ". " if sph else "")
+        + html.escape(sg["meaning"]) + " Command: <code>deltacomp workspace --grid "
+        "\"plane=xz,y_mm=-600:-400:3,x_mm=-400:400:81,z_mm=-400:400:81\" --out ws/</code> draws "
+        "the amplification and the singular locus per slice.</p>")
+
     # ---- fits
     add("<h2>Fitted error curves (section 5)</h2>")
     rows = []
@@ -679,7 +792,8 @@ def write_paper_outputs(ex: PaperExample, out_dir: str | Path) -> list[Path]:
         for kind, fname in (("paper", "appendix_a.csv"), ("exact", "appendix_a_exact.csv")):
             cols, rows = ex.appendix_table(kind)
             write_csv(tmp / fname, cols, rows)  # header first; report.html says what each holds
-        (tmp / "summary.json").write_text(json.dumps(ex.summary(), indent=2) + "\n", encoding="utf-8")
+        summary = {**ex.summary(), "singularity": ex.singularity()}
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         (tmp / "report.html").write_text(_report_html(ex, pngs), encoding="utf-8")
         missing = [f for f in OUTPUT_FILES if not (tmp / f).is_file()]
         if missing:  # pragma: no cover - a programming error

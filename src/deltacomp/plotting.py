@@ -373,6 +373,7 @@ __all__ += [
     "plot_source_shares",
     "plot_accuracy_map",
     "plot_conditioning_map",
+    "plot_amplification_map",
 ]
 
 _QTY_LABEL = {"dx": "|dx|", "dy": "|dy|", "dz": "|dz|", "length": "error length |dP|"}
@@ -539,6 +540,92 @@ def plot_conditioning_map(wmap, *, slice_index: int = 0, field: str = "cond", ax
     n_ok = int(wmap.reachable[slice_index].sum())
     ax.set_title(f"Workspace, {s} = {grid.values(s)[slice_index]:g} mm: {n_ok} of "
                  f"{wmap.reachable[slice_index].size} grid points reachable", fontsize=9)
+    return fig
+
+
+def plot_amplification_map(wmap, *, slice_index: int = 0, ax=None):
+    """Error amplification on one grid slice, with the parallel singularity and the
+    near-singular region.
+
+    Parameters
+    ----------
+    wmap : WorkspaceMap
+        From :func:`deltacomp.workspace.workspace_map`.
+    slice_index : int
+        Which slice (the first axis of the grid arrays).
+    ax : matplotlib Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Colour: ``wmap.amplification.length`` (mm of tool per mm of driven-arm error, log scale
+        from 1 to 10 ``max_amplification``, higher values in the top colour); unreachable points
+        grey. Red line: the zero contour of ``parallel_signed``, labelled "type-II singularity";
+        it runs between reachable points and points of the other assembly mode, so where the
+        reach ends at the singular sphere for another reason (a chain stretched out) it is not
+        drawn. Black dashed line: the contour ``amplification = max_amplification`` (unreachable
+        points taken as below it), which encloses the near-singular points. For a robot with the
+        :func:`~deltacomp.workspace.singular_sphere` and an ``xz`` slice, the dotted white circle
+        is where that sphere cuts the slice.
+    """
+    import matplotlib.colors as mcolors
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    fig, ax = _axes2d(ax, figsize=(7.5, 7.0))
+    grid = wmap.grid
+    k = slice_index
+    x = float(wmap.max_amplification)
+    extent, xl, yl = _grid_extent(grid)
+    h, v = grid.plane
+    H = wmap.points[k][..., "xyz".index(h)]
+    V = wmap.points[k][..., "xyz".index(v)]
+    amp = np.array(wmap.amplification.length[k], dtype=float)
+    amp[~np.isfinite(amp)] = np.nan
+    top = 10.0 * x
+    cm = plt.get_cmap("viridis").with_extremes(bad="0.85", over="#fde725")
+    im = ax.imshow(np.ma.masked_invalid(amp), origin="lower", extent=extent, cmap=cm,
+                   norm=mcolors.LogNorm(vmin=1.0, vmax=top), aspect="equal", interpolation="nearest")
+    cb = fig.colorbar(im, ax=ax, extend="max", shrink=0.85)
+    cb.set_label("error amplification (mm/mm, log scale)")
+    cb.ax.axhline(x, color="k", ls="--", lw=1.2)
+    handles = []
+    ns = wmap.near_singular[k]
+    if ns.any():
+        # unreachable points count as below the threshold, so the outline closes along the
+        # edge of the reachable region; inside it the contour is interpolated
+        ax.contour(H, V, np.where(np.isfinite(amp), amp, 0.0), levels=[x], colors="k",
+                   linestyles="--", linewidths=1.2, zorder=3)
+        handles.append(Line2D([], [], color="k", ls="--", lw=1.2,
+                              label=f"encloses the near-singular points: amplification > {x:g} "
+                                    f"mm/mm ({int(ns.sum())} grid point{'s' if ns.sum() > 1 else ''})"))
+    d = np.array(wmap.parallel_signed[k], dtype=float)
+    with np.errstate(invalid="ignore"):
+        crosses = np.nanmin(d) < 0 < np.nanmax(d) if np.isfinite(d).any() else False
+    if crosses:
+        ax.contour(H, V, d, levels=[0.0], colors="tab:red", linewidths=2.2, zorder=4)
+        handles.append(Line2D([], [], color="tab:red", lw=2.0, label="type-II singularity"))
+    rc = wmap.sphere_circle_radius_mm(k)
+    if rc and set(grid.plane) == {"x", "z"}:
+        phi = np.linspace(0.0, 2 * np.pi, 361)
+        ax.plot(rc * np.cos(phi), rc * np.sin(phi), ":", color="w", lw=1.2, zorder=2)
+        c, r = wmap.sphere
+        handles.append(Line2D([], [], color="0.5", ls=":", lw=1.2,
+                              label=f"sphere |p - ({c[0]:g}, {c[1]:g}, {c[2]:g})| = {r:g} mm "
+                                    f"(radius {rc:.0f} mm here)"))
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_xlabel(xl)
+    ax.set_ylabel(yl)
+    if handles:
+        ax.legend(handles=handles, fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.1),
+                  ncol=1, frameon=False)
+    s = grid.slice_axis
+    ok = wmap.reachable[k]
+    fin = amp[ok & np.isfinite(amp)]
+    med = f", median {np.median(fin):.3g} mm/mm" if fin.size else ""
+    ax.set_title(f"Error amplification, {s} = {grid.values(s)[k]:g} mm: {int(ok.sum())} of "
+                 f"{ok.size} grid points reachable{med}", fontsize=9)
     return fig
 
 

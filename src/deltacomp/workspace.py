@@ -17,6 +17,20 @@ A grid is written as comma-separated ``key=value`` items (:meth:`GridSpec.parse`
 
 Points are ordered slice, then the plane's vertical axis, then its horizontal axis: arrays have
 shape ``(n_slices, n_vertical, n_horizontal, ...)``, which is what ``imshow`` expects per slice.
+
+Singular poses
+--------------
+:func:`workspace_map` also gives the error amplification of every reachable point
+(:func:`deltacomp.kinematics.amplification`), the points above a ``max_amplification`` ("near
+singular") and the signed determinant of the unit driven-arm directions
+(:attr:`WorkspaceMap.parallel_signed`), whose zero set is the parallel (type-II) singularity.
+The working assembly mode has one sign of that determinant everywhere (the inverse kinematics
+refuses the other sign as "the other assembly mode", reason 4), so the singular locus is the
+border between the reachable points and the reason-4 points; the determinant is therefore also
+evaluated at the reason-4 points, from each chain's own solution, and
+:meth:`WorkspaceMap.singular_locus` interpolates its sign changes. For a robot with
+``r1 = r2`` on every chain (the paper's), every vertical driving arm puts its sphere centre at
+``(0, -a - D, 0)``, so that locus lies on the sphere of :func:`singular_sphere`.
 """
 
 from __future__ import annotations
@@ -29,8 +43,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .exceptions import DeltaCompError
-from .geometry import DeltaRobot
-from .kinematics import REASONS, conditioning, solve_inverse
+from .geometry import ChainArrays, DeltaRobot
+from .kinematics import (
+    DEFAULT_MAX_AMPLIFICATION,
+    REASONS,
+    Amplification,
+    amplification,
+    conditioning,
+    loop_vectors,
+    solve_inverse,
+)
 
 __all__ = [
     "GridSpec",
@@ -38,6 +60,8 @@ __all__ = [
     "AccuracyMap",
     "workspace_map",
     "accuracy_map",
+    "singular_sphere",
+    "signed_parallel",
     "MAX_GRID_POINTS",
 ]
 
@@ -175,9 +199,86 @@ class GridSpec:
         return area
 
 
+def signed_parallel(points: NDArray, theta: NDArray, chains: ChainArrays) -> NDArray[np.float64]:
+    """Determinant of the three unit driven-arm directions ``u_i / |u_i|``, ``u_i = T - S_i``
+    (:func:`deltacomp.kinematics.loop_vectors`), with its sign.
+
+    Parameters
+    ----------
+    points : ndarray, (..., 3), mm
+        Tool positions.
+    theta : ndarray, (..., 3), rad
+        Commanded driving angles of ``points`` (NaN gives NaN).
+    chains : ChainArrays
+
+    Returns
+    -------
+    ndarray, (...)
+        In [-1, 1]; 0 at a parallel (type-II) singularity, its absolute value is
+        :attr:`deltacomp.kinematics.Conditioning.parallel`. Not oriented: the working assembly
+        mode has one sign of it (negative for the paper's robot), see :func:`workspace_map`.
+    """
+    u = loop_vectors(points, theta, chains)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        un = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    fin = np.isfinite(un).all(axis=(-2, -1))
+    out = np.full(fin.shape, np.nan)
+    if fin.any():
+        out[fin] = np.linalg.det(un[fin])
+    return out
+
+
+def _chain_angles(points: NDArray, chains: ChainArrays) -> tuple[NDArray, NDArray]:
+    """Each chain's own inverse solution at ``points (..., 3)`` mm, without the three-chain
+    assembly-mode test: ``(theta (..., 3) rad, reason (..., 3))``.
+
+    Solved as three robots whose three chains are copies of chain i (identical chains have
+    coincident sphere centres, so the assembly-mode test of :func:`solve_inverse` never
+    applies), so the angles are :func:`solve_inverse`'s to the bit where it accepts the point.
+    """
+    rep = []
+    for f in chains:
+        v = np.broadcast_to(np.asarray(f, dtype=float), np.broadcast_shapes(np.shape(f), (3,)))
+        rep.append(np.repeat(v[..., :, None], 3, axis=-1))  # (..., i, 3): chain i three times
+    res = solve_inverse(np.asarray(points, dtype=float)[..., None, :], ChainArrays(*rep))
+    return res.theta[..., 0], res.reason[..., 0]
+
+
+def singular_sphere(robot: DeltaRobot) -> tuple[NDArray[np.float64], float] | None:
+    """The sphere ``|p - centre| = radius`` that holds the parallel singularities of a robot with
+    ``r1 = r2`` on every chain and equal ``a`` and ``c`` (nominal geometry).
+
+    With ``r1 = r2`` a vertical driving arm puts its chain's sphere centre on the Y axis, at
+    ``(0, -a - D, 0)`` (:func:`deltacomp.kinematics.elbow_centres`), whichever the chain; where
+    two arms are vertical at once two spheres coincide and the platform gains a freedom. So the
+    type-II singularities (of those poses) lie on the sphere of radius ``c`` around that point;
+    which part of the sphere the working mode reaches is what :func:`workspace_map` shows.
+
+    Returns
+    -------
+    (centre (3,) mm, radius mm), or None if the chains do not all have ``r1 = r2`` and the same
+    ``a`` and ``c`` (then no such common sphere exists).
+    """
+    ch = robot.nominal().chains()
+    r1, r2, a, c = (np.broadcast_to(np.asarray(v, dtype=float), (3,)) for v in ch[:4])
+    D = float(np.asarray(ch.D, dtype=float).reshape(-1)[0])
+    if not (np.all(r1 == r2) and np.all(a == a[0]) and np.all(c == c[0])):
+        return None
+    return np.array([0.0, -float(a[0]) - D, 0.0]), float(c[0])
+
+
+def _axis_distance(points: NDArray) -> NDArray[np.float64]:
+    """Distance from the Y axis (the robot's axis), ``sqrt(x^2 + z^2)`` mm."""
+    return np.hypot(points[..., 0], points[..., 2])
+
+
+def _range(v: NDArray) -> list[float] | None:
+    return [float(v.min()), float(v.max())] if v.size else None
+
+
 @dataclass(frozen=True, eq=False)
 class WorkspaceMap:
-    """Reachability and conditioning of the nominal robot on a grid.
+    """Reachability, conditioning and error amplification of the nominal robot on a grid.
 
     Attributes
     ----------
@@ -190,6 +291,19 @@ class WorkspaceMap:
         Commanded angles (NaN where unreachable).
     cond, sigma_min, sigma_max, parallel, serial : ndarray, (S, V, H)
         :func:`deltacomp.kinematics.conditioning` at reachable points, NaN elsewhere.
+    amplification : Amplification
+        :func:`deltacomp.kinematics.amplification` on the grid: ``length`` (S, V, H) mm/mm, the
+        largest tool displacement per mm of driven-arm error, and ``joint`` (S, V, H) mm/rad;
+        NaN at unreachable points.
+    max_amplification : float, mm/mm
+        The threshold of :attr:`near_singular`.
+    near_singular : ndarray of bool, (S, V, H)
+        Reachable and ``amplification.length > max_amplification``.
+    parallel_signed : ndarray, (S, V, H)
+        :func:`signed_parallel` oriented positive in the working assembly mode: equal to
+        ``parallel`` at reachable points, negative at points in the other assembly mode (reason 4
+        on every chain, evaluated with each chain's own solution), 0 on the type-II singular
+        locus between them; NaN elsewhere.
     """
 
     grid: GridSpec
@@ -202,36 +316,132 @@ class WorkspaceMap:
     sigma_max: NDArray[np.float64]
     parallel: NDArray[np.float64]
     serial: NDArray[np.float64]
+    amplification: Amplification
+    max_amplification: float
+    near_singular: NDArray[np.bool_]
+    parallel_signed: NDArray[np.float64]
+    sphere: tuple[NDArray[np.float64], float] | None = None
 
     def reachable_area_mm2(self) -> NDArray[np.float64]:
         """Reachable area per slice (grid cells times cell area), ``(S,)`` mm^2."""
         return self.reachable.sum(axis=(1, 2)) * self.grid.cell_area_mm2()
 
+    def singular_locus(self, slice_index: int = 0) -> NDArray[np.float64]:
+        """Points of the type-II singular locus on one slice: where :attr:`parallel_signed`
+        changes sign between two neighbouring grid points (along either axis of the plane),
+        linearly interpolated. Shape ``(n, 3)`` mm; empty if the slice does not cross it."""
+        d = self.parallel_signed[slice_index]
+        p = self.points[slice_index]
+        out = []
+        for axis in (0, 1):
+            a = [slice(None)] * 2
+            b = [slice(None)] * 2
+            a[axis], b[axis] = slice(None, -1), slice(1, None)
+            d0, d1 = d[tuple(a)], d[tuple(b)]
+            with np.errstate(invalid="ignore"):
+                cross = (d0 * d1 < 0) | ((d0 == 0) & (d1 != 0) & np.isfinite(d1))
+            if cross.any():
+                t = (d0[cross] / (d0[cross] - d1[cross]))[:, None]
+                out.append(p[tuple(a)][cross] + t * (p[tuple(b)][cross] - p[tuple(a)][cross]))
+        return np.concatenate(out) if out else np.empty((0, 3))
+
+    def sphere_circle_radius_mm(self, slice_index: int = 0) -> float | None:
+        """Radius (mm) of the circle in which a horizontal slice (``y`` the slice axis) cuts the
+        :func:`singular_sphere`; None for other slices, robots without the sphere, or a slice
+        that misses it."""
+        if self.sphere is None or self.grid.slice_axis != "y":
+            return None
+        centre, radius = self.sphere
+        dy = float(self.grid.values("y")[slice_index]) - float(centre[1])
+        return math.sqrt(radius * radius - dy * dy) if abs(dy) <= radius else None
+
     def summary(self) -> dict[str, Any]:
+        """Counts and ranges per slice (the ``summary.json`` of ``deltacomp workspace``).
+
+        Near-singular points and the singular locus are judged at the grid points (the locus
+        interpolated between them), so every distance is known to about one grid step.
+        """
         s = self.grid.slice_axis
+        h, v = self.grid.plane
         vals = self.grid.values(s)
+        x = self.max_amplification
         out = {"grid": str(self.grid), "points": int(self.reachable.size),
                "reachable": int(self.reachable.sum()),
                "reachable_fraction": float(self.reachable.mean()),
-               "cell_area_mm2": self.grid.cell_area_mm2(), "slices": []}
+               "cell_area_mm2": self.grid.cell_area_mm2(),
+               "max_amplification_mm_per_mm": x,
+               "near_singular": int(self.near_singular.sum()),
+               "near_singular_fraction_of_reachable": (
+                   float(self.near_singular.sum() / self.reachable.sum()) if self.reachable.any() else None),
+               "amplification": "largest tool displacement per mm of error along the driven arms "
+                                "(mm/mm; inf at a parallel singularity); near singular: above "
+                                "max_amplification_mm_per_mm",
+               "axis_distance": "distance from the Y axis, sqrt(x^2 + z^2) (mm)",
+               "singular_sphere": None, "slices": []}
+        if self.sphere is not None:
+            centre, radius = self.sphere
+            out["singular_sphere"] = {
+                "centre_mm": [float(c) for c in centre], "radius_mm": radius,
+                "applies": "r1 = r2 on every chain: a vertical driving arm puts its sphere centre at "
+                           "the centre, so two vertical arms make two spheres coincide (type II)"}
         for k in range(self.reachable.shape[0]):
             ok = self.reachable[k]
             c = self.cond[k][ok]
             fin = c[np.isfinite(c)]
+            amp = self.amplification.length[k][ok]
+            ns = self.near_singular[k]
+            pns = self.points[k][ns]
+            rns = _axis_distance(pns)
+            locus = self.singular_locus(k)
             out["slices"].append({
                 f"{s}_mm": float(vals[k]), "reachable": int(ok.sum()),
                 "reachable_area_mm2": float(self.reachable_area_mm2()[k]),
                 "cond_min": float(fin.min()) if fin.size else None,
                 "cond_median": float(np.median(fin)) if fin.size else None,
                 "cond_max": float(fin.max()) if fin.size else None,
+                "amplification_median_mm_per_mm": float(np.median(amp)) if amp.size else None,
+                "amplification_max_mm_per_mm": float(amp.max()) if amp.size else None,
+                "near_singular": int(ns.sum()),
+                "near_singular_area_mm2": float(ns.sum() * self.grid.cell_area_mm2()),
+                "near_singular_region": None if not ns.any() else {
+                    f"{h}_mm": _range(pns[:, AXES.index(h)]), f"{v}_mm": _range(pns[:, AXES.index(v)]),
+                    "axis_distance_mm": _range(rns)},
+                # every reachable grid point closer to the axis than this is below the threshold
+                "amplification_free_axis_distance_mm": float(rns.min()) if ns.any() else None,
+                "reachable_axis_distance_max_mm": (float(_axis_distance(self.points[k][ok]).max())
+                                                   if ok.any() else None),
+                "singular_locus": None if not len(locus) else {
+                    "crossings": int(len(locus)), "axis_distance_mm": _range(_axis_distance(locus))},
+                "singular_sphere_circle_radius_mm": self.sphere_circle_radius_mm(k),
             })
         counts = {REASONS[c]: int((self.reason == c).any(axis=-1).sum()) for c in sorted(REASONS) if c}
         out["unreachable_by_reason"] = counts
         return out
 
 
-def workspace_map(robot: DeltaRobot, grid: GridSpec | str) -> WorkspaceMap:
-    """Reachable workspace and conditioning of ``robot`` (its nominal geometry) on ``grid``."""
+def workspace_map(robot: DeltaRobot, grid: GridSpec | str, *,
+                  max_amplification: float = DEFAULT_MAX_AMPLIFICATION) -> WorkspaceMap:
+    """Reachable workspace, conditioning and error amplification of ``robot`` (its nominal
+    geometry) on ``grid``.
+
+    Parameters
+    ----------
+    robot : DeltaRobot
+    grid : GridSpec or str
+        See the module docstring.
+    max_amplification : float, mm/mm
+        Points whose amplification exceeds it are :attr:`WorkspaceMap.near_singular`
+        (finite, >= 1; default :data:`deltacomp.kinematics.DEFAULT_MAX_AMPLIFICATION`).
+
+    Raises
+    ------
+    DeltaCompError
+        ``max_amplification`` is not a finite number >= 1.
+    """
+    x = float(max_amplification)
+    if not (math.isfinite(x) and x >= 1.0):
+        raise DeltaCompError(f"max_amplification: expected a finite number >= 1 (mm/mm), "
+                             f"got {max_amplification!r}")
     g = GridSpec.parse(grid) if isinstance(grid, str) else grid
     pts = g.points()
     ch = robot.nominal().chains()
@@ -239,11 +449,29 @@ def workspace_map(robot: DeltaRobot, grid: GridSpec | str) -> WorkspaceMap:
     ok = inv.reachable
     shape = ok.shape
     cond = {k: np.full(shape, np.nan) for k in ("cond", "sigma_min", "sigma_max", "parallel", "serial")}
+    length, joint = np.full(shape, np.nan), np.full(shape, np.nan)
+    signed = np.full(shape, np.nan)
     if ok.any():
         c = conditioning(pts[ok], inv.theta[ok], ch)
         for k in cond:
             cond[k][ok] = getattr(c, k)
-    return WorkspaceMap(grid=g, points=pts, reachable=ok, reason=inv.reason, theta=inv.theta, **cond)
+        amp = amplification(pts[ok], inv.theta[ok], ch)
+        length[ok], joint[ok] = amp.length, amp.joint
+        signed[ok] = signed_parallel(pts[ok], inv.theta[ok], ch)
+    other = (inv.reason == 4).all(axis=-1)
+    if other.any():
+        th, why = _chain_angles(pts[other], ch)
+        signed[other] = np.where((why == 0).all(axis=-1), signed_parallel(pts[other], th, ch), np.nan)
+    # orient: the working mode positive (its points share one sign but for rounding at a
+    # singular pose, so the median decides)
+    if ok.any() and np.median(signed[ok]) < 0:
+        signed = -signed
+    amp = Amplification(length=length, joint=joint)
+    with np.errstate(invalid="ignore"):
+        near = ok & (length > x)
+    return WorkspaceMap(grid=g, points=pts, reachable=ok, reason=inv.reason, theta=inv.theta,
+                        **cond, amplification=amp, max_amplification=x, near_singular=near,
+                        parallel_signed=signed, sphere=singular_sphere(robot))
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,9 +14,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Shang et al. (2019) section 5 on the paper's robot with Table 2's errors: "
         "transfer coefficients (fig6, fig7), total error and fitted curves (fig8), driving angle, "
         "displacement and trajectory before and after compensation (fig9-fig11), PNG and SVG; "
-        "appendix_a.csv (the paper's way) and appendix_a_exact.csv (exact model); summary.json; "
-        "and report.html, which sets the paper's published values beside ours. Existing files of "
-        "these names in DIR are replaced, other files are kept; nothing is written on failure.",
+        "appendix_a.csv (the paper's way) and appendix_a_exact.csv (exact model); summary.json (also "
+        "how far the path stays from the parallel singularities); and report.html, which sets the "
+        "paper's published values beside ours. Existing files of these names in DIR are replaced, "
+        "other files are kept; nothing is written on failure.",
     )
     p.add_argument("--out", default="deltacomp-paper", metavar="DIR",
                    help="output folder (default: deltacomp-paper)")
@@ -36,7 +37,8 @@ def run_paper(args: argparse.Namespace) -> int:
     # this job in under 3 s, while compiling the kernels on a fresh install takes about 30 s once.
     with kinematics.use_backend("numpy"):
         ex = run_paper_example()
-    files = write_paper_outputs(ex, args.out)
+        files = write_paper_outputs(ex, args.out)  # summary.json's singularity solves a few inverses
+        sg = ex.singularity()
     out = Path(args.out)
     what = {
         "fig6": "transfer coefficients of da", "fig7": "transfer coefficients of dtheta",
@@ -44,7 +46,8 @@ def run_paper(args: argparse.Namespace) -> int:
         "fig10": "displacement before/after vs ideal", "fig11": "3-D trajectory before/after",
         "appendix_a": "Appendix A, the paper's way (paper model)",
         "appendix_a_exact": "Appendix A under the exact model",
-        "summary": "summary per model", "report": "self-contained report (open in a browser)",
+        "summary": "summary per model and the distance from the singular poses",
+        "report": "self-contained report (open in a browser)",
     }
     print(f"deltacomp paper: wrote {len(files)} files into {out}/")
     for f in files:
@@ -60,6 +63,17 @@ def run_paper(args: argparse.Namespace) -> int:
           f"paper-model compensation {st[PAPER_ITER]['max_3d_mm']:.2f} mm, paper's fitted curves "
           f"{st[PAPER_FIT]['max_3d_mm']:.2f} mm, exact compensation "
           f"{s['exact']['residual_after_max_mm']:.1e} mm")
+    msg = (f"singular poses (nominal robot): largest error amplification along the path "
+           f"{sg['max_amplification_mm_per_mm']:.2f} mm/mm at t = {sg['max_amplification_at_t_s']:.1f} s "
+           f"(near singular above {sg['near_singular_threshold_mm_per_mm']:g})")
+    sph = sg["singular_sphere"]
+    if sph is not None:
+        c = ", ".join(f"{v:g}" for v in sph["centre_mm"])
+        msg += (f"; closest to the singular sphere |p - ({c})| = {sph['radius_mm']:g} mm (it applies "
+                f"since r1 = r2): {sg['min_distance_to_singular_sphere_mm']:.1f} mm at "
+                f"t = {sg['min_distance_at_t_s']:.1f} s")
+    print(msg)
+    print(f"  {sg['meaning']}")
     print(f"done in {time.perf_counter() - t0:.1f} s")
     return 0
 
