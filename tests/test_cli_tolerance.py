@@ -129,6 +129,11 @@ def test_workspace_command(tmp_path):
     (["--samples", "10", "--grid", "plane=xz,y_mm=-500"], 1, "missing"),
     (["--samples", "10", "--spec-mm", "-1"], 1, "spec"),
     (["--samples", "10", "--address", "tcp://127.0.0.1:9"], 1, "--address needs --scheduler dask"),
+    (["--samples", "10", "--max-amplification", "0.5"], 1,
+     "--max-amplification: expected a finite number >= 1 (mm/mm), got 0.5"),
+    (["--samples", "10", "--max-amplification", "nan"], 1, "--max-amplification"),
+    (["--samples", "10", "--max-amplification", "inf"], 1, "--max-amplification"),
+    (["--samples", "10", "--max-amplification", "big"], 2, "--max-amplification"),
 ])
 def test_bad_arguments(tmp_path, capsys, args, code, message):
     out = tmp_path / "o"
@@ -137,6 +142,48 @@ def test_bad_arguments(tmp_path, capsys, args, code, message):
     assert run("tolerance", "--tolerances", TOL, *args, "--quiet", "--out", out) == code
     assert message in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_singular_fraction_column(tmp_path, capsys):
+    """Points across the paper robot's singular sphere |p - (0, -200, 0)| = 400 mm: the robots
+    near singular there are counted in singular_fraction and left out of the statistics."""
+    pin = tmp_path / "p.csv"
+    pin.write_text("x_mm,y_mm,z_mm\n-45,-500,-260\n-45,-500,-250\n0,-500,0\n")
+    out = tmp_path / "o"
+    assert run("tolerance", "--tolerances", "paper-table2", "--samples", "2048", "--in", pin,
+               "--spec-mm", "20", "--no-figures", "--out", out) == 0
+    assert "near a parallel singularity (amplification > 15 mm/mm) left out" in capsys.readouterr().err
+    head, rows = read(out / "points.csv")
+    i = head.index("n_ok")
+    assert head[i - 1 : i + 5] == ["rms_mm", "n_ok", "n_failed", "n_singular", "singular_fraction",
+                                   "reliability"]
+    cols = [dict(zip(head, r)) for r in rows]
+    frac = [float(c["singular_fraction"]) for c in cols]
+    assert frac[0] > 0.9 and 0 < frac[1] < 1 and frac[2] == 0
+    for c, f in zip(cols, frac):
+        assert int(c["n_ok"]) + int(c["n_failed"]) + int(c["n_singular"]) == 2048
+        assert f == int(c["n_singular"]) / 2048
+    assert float(cols[1]["max_mm"]) < 60 and float(cols[1]["p99_mm"]) < 60  # no ~700 mm errors
+    s = json.loads((out / "summary.json").read_text())
+    sg = s["singular"]
+    assert sg["max_amplification_mm_per_mm"] == 15.0 == s["inputs"]["max_amplification_mm_per_mm"]
+    assert sg["robot_points_near_singular"] == sum(int(c["n_singular"]) for c in cols)
+    assert sg["points_with_near_singular_robots"] == 2 and sg["worst_point"]["index"] == 0
+    assert s["overall"]["length"]["max_mm"] < 60
+    # a higher limit lets the ill-posed errors back in
+    out2 = tmp_path / "o2"
+    assert run("tolerance", "--tolerances", "paper-table2", "--samples", "2048", "--in", pin,
+               "--max-amplification", "1e6", "--no-figures", "--quiet", "--out", out2) == 0
+    head2, rows2 = read(out2 / "points.csv")
+    assert float(dict(zip(head2, rows2[1]))["singular_fraction"]) < frac[1]
+    assert json.loads((out2 / "summary.json").read_text())["overall"]["length"]["max_mm"] > 500
+
+
+def test_bad_max_amplification_is_one_line(tmp_path, capsys):
+    assert run("tolerance", "--tolerances", "paper-table2", "--samples", "10", "--trajectory", "paper",
+               "--max-amplification", "0", "--out", tmp_path / "o") == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--max-amplification" in err and not list(tmp_path.iterdir())
 
 
 def test_bad_tolerance_file(tmp_path, capsys):
@@ -187,3 +234,44 @@ def test_help_lists_commands(capsys):
         main(["--help"])
     out = capsys.readouterr().out
     assert "tolerance" in out and "workspace" in out
+
+
+def test_workspace_amplification_columns(tmp_path, capsys):
+    out = tmp_path / "w"
+    assert run("workspace", "--grid", "plane=xz,y_mm=-500,x_mm=-300:300:31,z_mm=-300:300:31",
+               "--max-amplification", "12", "--out", out) == 0
+    assert "near singular (error amplification > 12 mm/mm)" in capsys.readouterr().err
+    head, rows = read(out / "grid.csv")
+    for c in ("amplification_mm_per_mm", "amplification_mm_per_rad", "near_singular", "parallel_signed"):
+        assert c in head
+    assert head[:head.index("amplification_mm_per_mm")][-2:] == ["parallel", "serial"]  # added after
+    ia, ij, ins = (head.index(c) for c in ("amplification_mm_per_mm", "amplification_mm_per_rad",
+                                           "near_singular"))
+    n = 0
+    for r in rows:
+        if r[3] == "true":
+            a = float(r[ia])
+            assert a >= 1.0 and float(r[ij]) > 0 and r[ins] == ("true" if a > 12.0 else "false")
+            n += r[ins] == "true"
+        else:
+            assert r[ia] == "nan" and r[ins] == ""
+    assert n > 0
+    centre = next(r for r in rows if r[:3] == ["0.0", "-500.0", "0.0"])
+    assert centre[ins] == "false"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["near_singular"] == n and s["max_amplification_mm_per_mm"] == 12.0
+    assert s["slices"][0]["near_singular"] == n and s["singular_sphere"]["radius_mm"] == 400.0
+    assert (out / "amplification_map.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "conditioning_map.png").exists()
+
+
+@pytest.mark.parametrize("value, code", [("0.5", 1), ("nan", 1), ("inf", 1), ("abc", 2)])
+def test_workspace_bad_max_amplification(tmp_path, capsys, value, code):
+    out = tmp_path / "w"
+    assert run("workspace", "--grid", "plane=xz,y_mm=-500,x_mm=-10:10:3,z_mm=-10:10:3",
+               "--max-amplification", value, "--out", out) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--max-amplification" in err[-1]
+    if code == 1:
+        assert len(err) == 1 and "expected a finite number >= 1 (mm/mm)" in err[0]
+    assert not list(tmp_path.iterdir())  # nothing written

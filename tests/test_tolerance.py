@@ -15,7 +15,7 @@ from scipy.stats import norm
 
 import deltacomp as dc
 from deltacomp.error_models import transfer_coefficients
-from deltacomp.kinematics import elbow_centres, solve_forward
+from deltacomp.kinematics import DEFAULT_MAX_AMPLIFICATION, amplification, elbow_centres, solve_forward
 from deltacomp.tolerance import (
     BLOCK_SIZE,
     DISTRIBUTIONS,
@@ -418,11 +418,14 @@ def test_deterministic_whatever_the_chunking(paper, traj):
 
 def test_failures_are_counted(paper):
     """At the fully stretched pose (y = -(a + c)) the driven-arm spheres only touch: sampled robots
-    with shorter arms cannot reach it."""
+    with shorter arms cannot reach it. Where three spheres only touch, the arms are coplanar (a
+    parallel singularity: with r1 = r2 all arms are vertical), so the robots that do reach it are
+    near singular."""
     edge = np.array([[0.0, -paper.a - paper.c, 0.0]])
     assert paper.solve_inverse(edge).reachable.all()
     res = run_monte_carlo(paper, Tolerances.paper_table2(), edge, 2000, seed=0, spec_mm=1000.0)
-    assert 0 < res.n_failed[0] < 2000 and res.n_ok[0] + res.n_failed[0] == 2000
+    assert 0 < res.n_failed[0] < 2000 and res.n_ok[0] + res.n_failed[0] + res.n_singular[0] == 2000
+    assert res.n_singular[0] > 0
     assert res.reliability.within[0] <= res.n_ok[0]
 
 
@@ -437,6 +440,9 @@ def test_failures_are_counted(paper):
     (dict(workers=0), "workers"),
     (dict(chunk_size=0), "chunk size"),
     (dict(seed=-1), "seed"),
+    (dict(max_amplification=0.5), "max_amplification: expected a number >= 1 (mm of tool per mm"),
+    (dict(max_amplification=float("nan")), "max_amplification"),
+    (dict(max_amplification="15"), "max_amplification"),
 ])
 def test_bad_run_arguments(paper, kw, message):
     args = dict(n_samples=10)
@@ -528,3 +534,172 @@ def test_many_points_use_a_subset_for_the_shares(paper):
     assert res.run["chunks"] > 1 and res.run["chunk_points"] < P.shape[0]
     assert abs(np.nansum(res.shares.mc[:, 3]) - 1) < 0.15
     assert np.nanmax(np.abs(res.shares.mc - res.shares.linear)) < 0.1
+
+
+# --------------------------------------------------------------------------- near-singular robots
+#: Points at y = -500 mm across the paper robot's singular sphere |p - (0, -200, 0)| = 400 mm
+#: (x^2 + z^2 = 264.6^2 there; see tests/test_singular.py): 0.5, 3.7 and 8.7 mm inside it, then
+#: the centre of the workspace.
+SINGULAR_CROSSING = np.array([[-45.0, -500.0, -260.0], [-45.0, -500.0, -250.0],
+                              [-45.0, -500.0, -240.0], [0.0, -500.0, 0.0]])
+
+
+def _direct(robot, tol, P, N, seed, max_amplification=DEFAULT_MAX_AMPLIFICATION):
+    """Errors, reachable and near-singular masks of every robot-point, without the streaming."""
+    s = sample_robots(robot, tol, N, seed=seed)
+    th = robot.nominal().inverse(P)
+    ch = sample_chains(robot, s, th)
+    fw = solve_forward(th, ch)
+    amp = amplification(fw.points, th, ch).length
+    sing = (fw.reason == 4) | (amp > max_amplification)
+    d = fw.points - P
+    return np.concatenate([d, np.linalg.norm(d, axis=-1)[..., None]], -1), fw.reachable, sing
+
+
+def test_near_singular_robots_are_counted_and_left_out(paper):
+    """Across the singular sphere the exact error of some sampled robots is hundreds of mm. They
+    are counted (exactly the robot-points with amplification > 15 or the forward's reason 4) and
+    every statistic is that of the other robots."""
+    t, N, P = Tolerances.paper_table2(), 3000, SINGULAR_CROSSING
+    res = run_monte_carlo(paper, t, P, N, seed=2, spec_mm=20.0, chunk_size=2048, workers=2)
+    X, reach, sing = _direct(paper, t, P, N, seed=2)
+    keep = reach & ~sing
+    assert np.array_equal(res.n_singular, sing.sum(0))
+    assert np.array_equal(res.n_failed, (~reach & ~sing).sum(0))
+    assert np.array_equal(res.n_ok + res.n_failed + res.n_singular, np.full(len(P), N))
+    assert res.max_amplification == DEFAULT_MAX_AMPLIFICATION
+    assert res.n_singular[0] > 0.9 * N and 0 < res.n_singular[1] < N and res.n_singular[3] == 0
+    # without the test the same robots give errors of hundreds of mm there
+    assert np.nanmax(X[..., 3][sing]) > 500
+    assert np.all(res.max[:, 3][res.n_ok > 0] < 60) and np.all(res.percentiles[:, 3][res.n_ok > 0] < 60)
+    for q in range(len(P)):
+        if res.n_ok[q] == 0:
+            assert np.all(np.isnan(res.percentiles[q])) and np.all(np.isnan(res.mean[q]))
+            continue
+        x = X[:, q][keep[:, q]]
+        np.testing.assert_allclose(res.mean[q], x.mean(0), rtol=1e-11, atol=1e-14)
+        np.testing.assert_array_equal(res.max[q], np.abs(x).max(0))
+        lv = np.array(res.percentile_levels) / 100
+        exact = np.quantile(np.abs(x), lv, axis=0, method="inverted_cdf").T
+        assert np.all(np.abs(res.percentiles[q] - exact) <= res.percentile_relative_accuracy * exact)
+    r = res.reliability  # near-singular robot-points count outside the spec, as failures do
+    assert np.array_equal(r.within, (keep & (X[..., 3] <= 20.0)).sum(0)) and np.all(r.total == N)
+    assert r.path_within == int((keep & (X[..., 3] <= 20.0)).all(1).sum()) == 0
+
+
+def test_max_amplification_sets_the_limit(paper):
+    t, N, P = Tolerances.paper_table2(), 2048, SINGULAR_CROSSING
+    res = [run_monte_carlo(paper, t, P, N, seed=1, max_amplification=x) for x in (1.0, 8.0, 15.0, 40.0, np.inf)]
+    counts = [r.n_singular for r in res]
+    assert np.all(counts[0] == N - res[0].n_failed)  # every reached pose amplifies by more than 1
+    for lo, hi in zip(counts[1:], counts):
+        assert np.all(lo <= hi)
+    assert counts[2][2] < counts[1][2] and counts[3][1] < counts[2][1]
+    _, _, sing = _direct(paper, t, P, N, seed=1, max_amplification=np.inf)
+    assert np.array_equal(counts[4], sing.sum(0))  # inf: only the forward's refusals (reason 4)
+    assert res[4].max[0, 3] > 500 > res[2].max[1, 3]  # nothing left out: the ill-posed errors are back
+
+
+def test_near_singular_count_does_not_depend_on_chunking(paper):
+    t = Tolerances.from_toml(EXAMPLES / "tolerances_clearance.toml").scaled(20.0)
+    P = SINGULAR_CROSSING
+    N = 2 * BLOCK_SIZE + 50
+    kw = dict(seed=4, spec_mm=30.0, sobol_samples=BLOCK_SIZE)
+    ref = run_monte_carlo(paper, t, P, N, workers=1, chunk_size=10**6, **kw)
+    assert 0 < ref.n_singular.sum() < N * len(P)
+    for chunk, workers in ((1, 1), (BLOCK_SIZE, 2), (2 * BLOCK_SIZE + 1, 3)):
+        assert run_monte_carlo(paper, t, P, N, workers=workers, chunk_size=chunk, **kw).identical(ref)
+    _, _, sing = _direct(paper, t, P, N, seed=4)
+    assert np.array_equal(ref.n_singular, sing.sum(0))
+
+
+@given(seeds)
+@settings(max_examples=15)
+def test_centre_shift_bound_holds(seed):
+    """The cheap pre-test's bound on how far a sampled robot's sphere centres move, for random
+    tolerances (tangential clearances included), robot errors and angles."""
+    from deltacomp.tolerance import _centre_shift_bound
+
+    rng = np.random.default_rng(seed)
+    robot = dc.DeltaRobot.paper().with_errors(dc.ErrorParams.from_vector(rng.uniform(-0.5, 0.5, 25)))
+    t = Tolerances.from_toml(EXAMPLES / "tolerances_clearance.toml").scaled(rng.uniform(1, 200))
+    th = rng.uniform(-1.0, 1.5, (7, 3))
+    ch = sample_chains(robot, sample_robots(robot, t, 300, seed=seed), th)
+    nom = robot.nominal().chains()
+    shift = np.linalg.norm(elbow_centres(th, ch) - elbow_centres(th, nom), axis=-1).max(-1)
+    b = _centre_shift_bound(ch, nom)
+    assert np.all(shift <= b * (1 + 1e-12) + 1e-12) and b.shape == shift.shape
+    assert np.median(shift / b) > 0.05  # and not a uselessly loose one (typically 0.65)
+
+
+@given(seeds)
+@settings(max_examples=20)
+def test_amplification_test_equals_amplification(seed):
+    """The SVD-free test gives ``amplification(...).length > X``, also for X equal to the
+    amplification itself (the undecided cases go to amplification) and next to it."""
+    from deltacomp.tolerance import _amplification_exceeds
+
+    rng = np.random.default_rng(seed)
+    robot = dc.DeltaRobot.paper()
+    v = rng.normal(size=(400, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v[:, 1] = -np.abs(v[:, 1])
+    P = np.array([0.0, -200.0, 0.0]) + v * (400.0 - rng.uniform(-20, 60, (400, 1)))
+    inv = robot.nominal().solve_inverse(P)
+    P, th = P[inv.reachable], inv.theta[inv.reachable]
+    s = sample_robots(robot, Tolerances.paper_table2(), len(P), seed=seed)
+    ch = sample_chains(robot, s)
+    ch = dc.geometry.ChainArrays(*(f[:, 0] for f in ch))  # robot k at point k
+    fw = solve_forward(th, ch)
+    ok = fw.reachable
+    T, th, ch = fw.points[ok], th[ok], dc.geometry.ChainArrays(*(f[ok] for f in ch))
+    amp = amplification(T, th, ch).length
+    assert amp.size > 50 and np.nanmin(amp) < 15 < np.nanmax(amp)
+    for x in (1.0, 1.5, 4.0, 15.0, 1e3, float(np.median(amp)), float(amp.min())):
+        np.testing.assert_array_equal(_amplification_exceeds(T, th, ch, x), amp > x)
+    for k in rng.choice(amp.size, 5, replace=False):
+        for x in (amp[k], amp[k] * (1 + 1e-13), amp[k] * (1 - 1e-13), np.nextafter(amp[k], 0)):
+            if x >= 1:
+                np.testing.assert_array_equal(_amplification_exceeds(T, th, ch, float(x)), amp > x)
+
+
+@given(seeds)
+@settings(max_examples=10)
+def test_pre_test_never_skips_a_near_singular_robot(seed):
+    """Where the cheap radius test says 'not near singular' the amplification is below the
+    limit, for wide tolerances, a robot with errors and points near the singular sphere."""
+    from deltacomp.tolerance import _amplification_radius, _centre_shift_bound
+
+    rng = np.random.default_rng(seed)
+    robot = dc.DeltaRobot.paper().with_errors(dc.ErrorParams.from_vector(rng.uniform(-0.05, 0.05, 25)))
+    t = Tolerances.from_toml(EXAMPLES / "tolerances_clearance.toml").scaled(rng.uniform(1, 10))
+    v = rng.normal(size=(60, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v[:, 1] = -np.abs(v[:, 1]) - 0.5
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    P = np.array([0.0, -200.0, 0.0]) + v * (400.0 - rng.uniform(0, 150, (60, 1)))
+    nom = robot.nominal()
+    inv = nom.solve_inverse(P)
+    P, th = P[inv.reachable], inv.theta[inv.reachable]
+    X = float(rng.choice([1.5, 5.0, 15.0, 40.0]))
+    R = _amplification_radius(P, th, nom.chains(), X)
+    ch = sample_chains(robot, sample_robots(robot, t, 500, seed=seed), th)
+    fw = solve_forward(th, ch)
+    L = np.linalg.norm(fw.points - P, axis=-1)
+    skipped = fw.reachable & (L + _centre_shift_bound(ch, nom.chains()) <= R)
+    amp = amplification(fw.points, th, ch).length
+    assert not np.any(amp[skipped] > X)
+    assert skipped.any() or X < 10
+
+
+def test_pre_test_skips_the_whole_paper_trajectory(paper, traj):
+    """Away from the singular sphere no robot-point needs the amplification (the cost of the
+    check there is one comparison per robot-point)."""
+    from deltacomp.tolerance import _amplification_radius, _centre_shift_bound
+
+    th = paper.inverse(traj)
+    R = _amplification_radius(traj, th, paper.chains(), DEFAULT_MAX_AMPLIFICATION)
+    ch = sample_chains(paper, sample_robots(paper, Tolerances.paper_table2(), 4000, seed=0), th)
+    fw = solve_forward(th, ch)
+    L = np.linalg.norm(fw.points - traj, axis=-1)
+    assert np.all(L + _centre_shift_bound(ch, paper.chains()) <= R)

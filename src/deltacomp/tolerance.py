@@ -79,6 +79,16 @@ bitwise the same for any chunk size, number of workers or scheduler. Each sample
 fixed layout of 75 uniforms (3 per source and chain) whatever the tolerances, so two tolerance
 designs run with the same seed share their random numbers (common random numbers).
 
+Near a parallel (type-II) singularity the exact error is ill-posed (a sampled robot's error jumps
+to hundreds of mm). A robot-point is *near singular* if the sampled robot's reached pose
+amplifies driven-arm length errors by more than ``max_amplification`` (mm/mm,
+``kinematics.amplification(reached, theta, sampled_chains).length``, ``theta`` the commanded
+angles) or if its forward kinematics refused the pose (reason 4). Such robot-points are counted
+(``n_singular``) and, like robots that cannot reach the pose (``n_failed``), left out of every
+error statistic and the shares and counted outside the spec. The amplification is evaluated only
+where a cheap bound cannot exclude it (see :func:`_amplification_radius`), so it costs almost
+nothing away from the singular surfaces.
+
 Statistics are streamed (see :mod:`deltacomp.streaming`): exact mergeable moments, the exact
 maximum, and a log-binned histogram whose percentiles are within ``2**-m`` (relative) of the exact
 sample percentiles (``m = 10``, 0.1 %, unless there are very many points; the achieved bound is
@@ -111,7 +121,14 @@ from numpy.typing import ArrayLike, NDArray
 from .error_models import inv3, parameter_jacobian
 from .exceptions import DeltaCompError, ParameterError, RobotFileError
 from .geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, ChainArrays, DeltaRobot
-from .kinematics import as_batch3, loop_vectors, solve_forward, solve_inverse
+from .kinematics import (
+    DEFAULT_MAX_AMPLIFICATION,
+    amplification,
+    as_batch3,
+    loop_vectors,
+    solve_forward,
+    solve_inverse,
+)
 from .streaming import LogHistogram, Progress, block_moments, clopper_pearson, combine_moments, merge_moments
 
 __all__ = [
@@ -835,7 +852,8 @@ def linear_prediction(robot: DeltaRobot, tol: Tolerances, points: ArrayLike) -> 
 class Reliability:
     """Kinematic reliability: the probability that the error length stays within ``spec_mm``.
 
-    Robot-points where the sampled robot cannot reach the pose count as failures (outside).
+    Robot-points where the sampled robot cannot reach the pose, or reaches it near a parallel
+    singularity (``MonteCarloResult.n_singular``), count as outside the spec.
 
     Attributes
     ----------
@@ -923,9 +941,14 @@ class MonteCarloResult:
     ----------
     points : ndarray, (M, 3)
     n_samples, seed : int
-    n_ok, n_failed : ndarray of int, (M,)
-        Sampled robots that reached / could not reach each pose (failures are excluded from
-        the error statistics and count as outside the spec).
+    n_ok, n_failed, n_singular : ndarray of int, (M,)
+        Sampled robots that reached each pose / could not reach it / reached it near a parallel
+        singularity (amplification above ``max_amplification``, or the forward refused the
+        pose, reason 4); ``n_ok + n_failed + n_singular = n_samples``. Failed and near-singular
+        robot-points are excluded from the error statistics and the shares and count as
+        outside the spec.
+    max_amplification : float
+        The limit (mm/mm) of the near-singular test.
     mean, std, max : ndarray, (M, 4)
     rms : ndarray, (M,)
         ``sqrt(E |dP|^2)``.
@@ -954,6 +977,8 @@ class MonteCarloResult:
     seed: int
     n_ok: NDArray[np.int64]
     n_failed: NDArray[np.int64]
+    n_singular: NDArray[np.int64]
+    max_amplification: float
     mean: NDArray[np.float64]
     std: NDArray[np.float64]
     rms: NDArray[np.float64]
@@ -1026,6 +1051,9 @@ class _Job:
     sobol_blocks: int
     sobol_groups: tuple[InputGroup, ...]
     sobol_points: NDArray[np.int64]  # indices of the points the shares are estimated on
+    max_amplification: float
+    amp_radius: NDArray[np.float64]  # (M,) mm, see _amplification_radius
+    nominal_chains: ChainArrays  # the nominal robot's, fields (3,) (D (1,))
 
 
 @dataclass(frozen=True)
@@ -1047,6 +1075,7 @@ class _ChunkResult:
     counts: NDArray[np.int64]  # (Q, 4, n_bins)
     maxabs: NDArray[np.float64]  # (Q, 4)
     n_failed: NDArray[np.int64]  # (Q,)
+    n_singular: NDArray[np.int64]  # (Q,)
     within: NDArray[np.int64] | None  # (Q,)
     inside_all: NDArray[np.bool_] | None  # (K,) robots within spec at every point of the chunk
 
@@ -1059,6 +1088,107 @@ def _group_bins(u: NDArray[np.float64], dims: int) -> tuple[NDArray[np.int64], i
     return idx, b**dims
 
 
+def _amplification_radius(points, theta, chains: ChainArrays, max_amplification: float):
+    """Per point, the radius ``R`` (mm) of the cheap test of the near-singular check.
+
+    With ``U0`` the nominal robot's unit arm directions at ``points (M, 3)`` (commanded angles
+    ``theta``) and ``U`` a sampled robot's at its reached point ``T``: every arm vector
+    ``u_i = T - S_i`` differs from the nominal ``u0_i = P - S0_i`` by at most
+    ``e = |T - P| + |S_i - S0_i| <= |dP| + b`` (:func:`_centre_shift_bound`), so (Dunkl-Williams
+    inequality, ``|u_i| >= |u0_i| - e``) each unit row by at most ``2 e / (2 n0 - e)``, ``n0 =
+    min_i |u0_i|``, and ``||U - U0||_2 <= ||U - U0||_F <= sqrt(3)`` times that. By Weyl's
+    inequality ``sigma_min(U) >= sigma_min(U0) - ||U - U0||_2``, and the amplification is
+    ``1 / sigma_min(U)``. So where ``|dP| + b <= R = 2 g n0 / (2 sqrt(3) + g)``, ``g =
+    sigma_min(U0) - 1 / max_amplification``, the robot-point is certainly not near singular;
+    only the others are evaluated (:func:`_amplification_exceeds`). ``R`` is shrunk by a
+    relative 1e-8 and 1e-9 mm so that rounding cannot let a near-singular pose pass. ``-inf``
+    where the nominal pose is itself near singular (``g <= 0``), ``+inf`` for
+    ``max_amplification = inf`` (nothing to check).
+    """
+    if math.isinf(max_amplification):
+        return np.full(len(points), np.inf)
+    sig0 = 1.0 / amplification(points, theta, chains).length  # sigma_min(U0)
+    u0 = loop_vectors(points, theta, chains)
+    n0 = np.sqrt(np.einsum("...ik,...ik->...i", u0, u0)).min(axis=-1)
+    with np.errstate(invalid="ignore"):
+        g = sig0 - (1.0 + 1e-8) / max_amplification
+        R = 2.0 * g * n0 / (2.0 * math.sqrt(3.0) + g)
+        R = R * (1.0 - 1e-8) - 1e-9
+    return np.where(np.isfinite(R) & (g > 0), R, -np.inf)
+
+
+def _centre_shift_bound(chains: ChainArrays, nominal: ChainArrays) -> NDArray[np.float64]:
+    """``b``, an upper bound (mm) on ``max_i |S_i - S0_i|`` over all commanded angles: how far
+    the sampled robots' sphere centres (:func:`~deltacomp.kinematics.elbow_centres`) are from
+    the nominal robot's, shape ``(K, 1)`` or ``(K, Q)`` as the fields of ``chains``.
+
+    ``S = R(alpha) (x_l, y_l)`` with ``x_l = r1 - r2 + a cos(th + dth)``, ``y_l = -a sin(th +
+    dth) - D`` and ``R(alpha)`` the rotation about Y, so ``|S - S0| <= |d(r1 - r2)| + |dD| +
+    |da| + a0 |d dth| + (|r1_0 - r2_0| + a0) |d alpha|`` (exact, not first-order:
+    ``|e^(i phi) - e^(i th)| <= |phi - th|``).
+    """
+    r12_0 = nominal.r1 - nominal.r2
+    b = np.abs(chains.r1 - chains.r2 - r12_0)
+    b = b + np.abs(chains.D - nominal.D)
+    b += np.abs(chains.a - nominal.a)
+    b += nominal.a * np.abs(chains.dtheta - nominal.dtheta)
+    b += (np.abs(r12_0) + nominal.a) * np.abs(chains.alpha - nominal.alpha)
+    return b.max(axis=-1)
+
+
+def _amplification_exceeds(points, theta, chains: ChainArrays,
+                           max_amplification: float) -> NDArray[np.bool_]:
+    """``amplification(points, theta, chains).length > max_amplification`` without the SVDs.
+
+    The amplification is ``1 / sigma_min(U)``, ``U`` the unit arm directions, and
+    ``sigma_min(U)^2`` the smallest eigenvalue of their Gram matrix ``G = U U^T`` (unit
+    diagonal, off-diagonal ``g01, g02, g12``). So the amplification exceeds ``X`` exactly when
+    ``H = G - I / X^2`` is not positive definite, i.e. (Sylvester) when one of its leading
+    minors ``m2 = s^2 - g01^2`` or ``m3 = s^3 - s (g01^2 + g02^2 + g12^2) + 2 g01 g02 g12``
+    (``s = 1 - 1 / X^2``) is negative. The minors are O(1) with rounding errors below 1e-14;
+    where one that decides is within 1e-12 of 0 (the amplification within about 1e-12 relative
+    of ``X``, where the rounding of the SVD matters), the decision is left to
+    :func:`~deltacomp.kinematics.amplification` itself, so the result is the same as its.
+    """
+    u = loop_vectors(points, theta, chains)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        un = u / np.linalg.norm(u, axis=-1, keepdims=True)  # as amplification() forms it
+    g01 = np.einsum("...k,...k->...", un[..., 0, :], un[..., 1, :])
+    g02 = np.einsum("...k,...k->...", un[..., 0, :], un[..., 2, :])
+    g12 = np.einsum("...k,...k->...", un[..., 1, :], un[..., 2, :])
+    sd = 1.0 - 1.0 / (max_amplification * max_amplification)
+    m2 = sd * sd - g01 * g01
+    m3 = sd * (sd * sd - (g01 * g01 + g02 * g02 + g12 * g12)) + 2.0 * g01 * g02 * g12
+    e = 1e-12
+    out = (m2 < -e) | ((m2 > e) & (m3 < -e))
+    unsure = ~((m2 < -e) | ((m2 > e) & (np.abs(m3) > e)))  # also NaN
+    if unsure.any():
+        sub = ChainArrays(*(np.broadcast_to(f, u.shape[:-2] + (np.shape(f)[-1],))[unsure]
+                            for f in chains))
+        out[unsure] = amplification(points[unsure], theta[unsure], sub).length > max_amplification
+    return out
+
+
+def _near_singular(job: _Job, c: _Chunk, fw, chains: ChainArrays, theta, L) -> NDArray[np.bool_]:
+    """``(K, Q)``: robot-points near a parallel singularity (see the module docstring): the
+    forward refused the pose (reason 4), or ``amplification(reached, theta, chains).length >
+    max_amplification``, evaluated (:func:`_amplification_exceeds`) only where
+    :func:`_amplification_radius`'s test cannot exclude it."""
+    sing = fw.reason == 4
+    R = job.amp_radius[c.p0 : c.p1]
+    if np.all(R == np.inf):
+        return sing
+    b = _centre_shift_bound(chains, job.nominal_chains)  # (K, 1) or (K, Q)
+    with np.errstate(invalid="ignore"):
+        cand = fw.reachable & ~(L + b <= R)
+    ki, qi = np.nonzero(cand)
+    if ki.size:
+        K, Q = cand.shape
+        sub = ChainArrays(*(np.broadcast_to(f, (K, Q, np.shape(f)[-1]))[ki, qi] for f in chains))
+        sing[ki, qi] = _amplification_exceeds(fw.points[ki, qi], theta[qi], sub, job.max_amplification)
+    return sing
+
+
 def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
     """Sample the chunk's blocks and compute their statistics at the chunk's points."""
     B = BLOCK_SIZE
@@ -1069,17 +1199,20 @@ def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
     theta = job.theta[c.p0 : c.p1]
     chains = sample_chains(job.robot, sample, theta)
     fw = solve_forward(theta, chains)
-    ok = fw.reachable
-    K, Q = ok.shape
+    K, Q = fw.reachable.shape
     X = np.empty((K, Q, 4))  # dx, dy, dz, length
     d = X[..., :3]
     np.subtract(fw.points, job.points[c.p0 : c.p1], out=d)
-    del fw, chains
     L = X[..., 3]
     np.multiply(d[..., 0], d[..., 0], out=L)
     L += d[..., 1] * d[..., 1]
     L += d[..., 2] * d[..., 2]
     np.sqrt(L, out=L)
+    sing = _near_singular(job, c, fw, chains, theta, L)
+    ok = fw.reachable & ~sing
+    n_failed = (~fw.reachable & ~sing).sum(axis=0).astype(np.int64)
+    n_singular = sing.sum(axis=0).astype(np.int64)
+    del fw, chains, sing
     allok = bool(ok.all())
     okq = None if allok else ok[..., None]
     counts = job.hist.counts(X, okq, absolute=True)
@@ -1087,7 +1220,6 @@ def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
         maxabs = np.maximum(X.max(axis=0), -X.min(axis=0))
     else:
         maxabs = np.maximum(np.where(okq, X, -np.inf).max(axis=0), -np.where(okq, X, np.inf).min(axis=0))
-    n_failed = (~ok).sum(axis=0).astype(np.int64)
     within = inside_all = None
     if job.spec_mm is not None:
         inside = ok & (L <= job.spec_mm)
@@ -1103,7 +1235,7 @@ def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
         moments.append(block_moments(X[sl], okq[sl] if okq is not None else None, axis=0))
         if c.first_block + j < job.sobol_blocks:
             sobol.append(_sobol_block(job, u[sl], d[sl][:, sp], ok[sl][:, sp]))
-    return _ChunkResult(c, K, moments, sobol, counts, maxabs, n_failed, within, inside_all)
+    return _ChunkResult(c, K, moments, sobol, counts, maxabs, n_failed, n_singular, within, inside_all)
 
 
 def _sobol_block(job: _Job, u, d, ok):
@@ -1138,6 +1270,7 @@ class _Accumulator:
         self.counts = np.zeros((M, 4, job.hist.n_bins), np.int64)
         self.maxabs = np.full((M, 4), -np.inf)
         self.n_failed = np.zeros(M, np.int64)
+        self.n_singular = np.zeros(M, np.int64)
         self.within = np.zeros(M, np.int64)
         self.path_within = 0
         self._inside: NDArray[np.bool_] | None = None
@@ -1166,6 +1299,7 @@ class _Accumulator:
         self.counts[pts] += r.counts
         np.maximum(self.maxabs[pts], r.maxabs, out=self.maxabs[pts])
         self.n_failed[pts] += r.n_failed
+        self.n_singular[pts] += r.n_singular
         if r.within is not None:
             self.within[pts] += r.within
             self._inside = r.inside_all if self._inside is None else self._inside & r.inside_all
@@ -1362,6 +1496,7 @@ def run_monte_carlo(
     sobol_samples: int = 1 << 16,
     histogram_cells: int = 1 << 25,
     progress: bool | Progress = False,
+    max_amplification: float = DEFAULT_MAX_AMPLIFICATION,
 ) -> MonteCarloResult:
     """Monte Carlo tolerance analysis with the exact error model.
 
@@ -1406,6 +1541,11 @@ def run_monte_carlo(
         sets the percentile accuracy (0.1 % up to 273 points, 0.4 % for 961, 6 % for 10 000).
     progress : bool or Progress
         Show a progress bar with ETA on stderr (only on a terminal, after a second).
+    max_amplification : float
+        Limit (mm/mm, >= 1; ``inf`` tests only the forward's reason 4) of the error
+        amplification of a sampled robot's reached pose above which the robot-point is near a
+        parallel singularity: counted in ``n_singular`` and left out of the statistics (default
+        :data:`~deltacomp.kinematics.DEFAULT_MAX_AMPLIFICATION`).
     """
     t0 = time.perf_counter()
     if not isinstance(robot, DeltaRobot):
@@ -1425,6 +1565,12 @@ def run_monte_carlo(
         raise DeltaCompError(f"percentiles: expected values in (0, 100], got {list(percentiles)}")
     if scheduler not in ("local", "dask"):
         raise DeltaCompError(f"scheduler: expected 'local' or 'dask', got {scheduler!r}")
+    if (isinstance(max_amplification, bool)
+            or not isinstance(max_amplification, (int, float, np.integer, np.floating))
+            or not max_amplification >= 1.0):
+        raise DeltaCompError("max_amplification: expected a number >= 1 (mm of tool per mm of "
+                             f"driven-arm error), got {max_amplification!r}")
+    max_amplification = float(max_amplification)
     workers = (os.cpu_count() or 1) if workers is None else _check_count("workers", workers)
     p = as_batch3(points, "points")
     if p.ndim != 2:
@@ -1435,14 +1581,17 @@ def run_monte_carlo(
     chunk_points = DEFAULT_CHUNK_POINTS if chunk_size is None else _check_count("chunk size", chunk_size)
     tolerances.check_scale(robot)
     nominal = robot.nominal()
-    inv = solve_inverse(p, nominal.chains())
+    nom_chains = nominal.chains()
+    inv = solve_inverse(p, nom_chains)
     inv.raise_if_unreachable(p)
     groups = tuple(g for g in tolerances.groups() if g.dims > 0)
     sobol_blocks = -(-min(n_samples, _check_count("sobol samples", sobol_samples)) // BLOCK_SIZE)
     sobol_points = np.unique(np.linspace(0, M - 1, min(M, SOBOL_MAX_POINTS)).round().astype(np.int64))
     job = _Job(robot=robot, tol=tolerances, points=p, theta=inv.theta, seed=seed,
                n_samples=n_samples, spec_mm=spec_mm, hist=_histogram_for(M, histogram_cells),
-               sobol_blocks=sobol_blocks, sobol_groups=groups, sobol_points=sobol_points)
+               sobol_blocks=sobol_blocks, sobol_groups=groups, sobol_points=sobol_points,
+               max_amplification=max_amplification, nominal_chains=nom_chains,
+               amp_radius=_amplification_radius(p, inv.theta, nom_chains, max_amplification))
     chunks = _plan(n_samples, M, chunk_points)
     if isinstance(progress, Progress):
         bar = progress
@@ -1505,6 +1654,7 @@ def _finish(acc: _Accumulator, job: _Job, levels, confidence, tol, robot, run) -
                           input_std=tol.group_std(), samples=ns)
     return MonteCarloResult(
         points=job.points, n_samples=job.n_samples, seed=job.seed, n_ok=n_ok, n_failed=acc.n_failed,
+        n_singular=acc.n_singular, max_amplification=job.max_amplification,
         mean=mean, std=std, rms=rms, max=maxabs, percentile_levels=levels, percentiles=pct,
         overall_mean=omean, overall_std=ostd, overall_rms=orms, overall_max=omax,
         overall_percentiles=opct, histogram=job.hist, overall_counts=ocounts,

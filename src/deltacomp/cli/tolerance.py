@@ -17,7 +17,7 @@ import numpy as np
 
 from ..exceptions import DeltaCompError
 from ..io import columns_from_arrays, write_csv
-from ..kinematics import REASONS
+from ..kinematics import DEFAULT_MAX_AMPLIFICATION, REASONS
 from ._common import POINT_COLUMNS, add_robot_option, read_points, robot_from_args, unreachable_rows_error
 
 GRID_HELP = ("grid of points, e.g. 'plane=xz,y_mm=-500,x_mm=-150:150:31,z_mm=-150:150:31': every "
@@ -99,6 +99,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="give up connecting to --address after this many seconds (default 5)")
     p.add_argument("--sobol-samples", type=_positive_int, default=1 << 16,
                    help="robots used for the Monte Carlo shares of variance (default 65536)")
+    p.add_argument("--max-amplification", type=float, default=DEFAULT_MAX_AMPLIFICATION, metavar="X",
+                   help="a sampled robot whose reached pose amplifies driven-arm errors by more than "
+                   "X (mm of tool per mm, error amplification) is near a parallel singularity there: "
+                   "counted in singular_fraction and left out of the statistics (default "
+                   f"{DEFAULT_MAX_AMPLIFICATION:g})")
     p.add_argument("--map-percentile", type=float, default=95.0, choices=PERCENTILES,
                    help="percentile shown in the accuracy map of --grid (default 95)")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
@@ -109,13 +114,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "workspace",
-        help="reachable workspace and conditioning maps on a grid",
-        description="Reachability (with the per-chain reason where a point cannot be reached) and "
-        "conditioning of the nominal robot on a grid. Writes DIR/grid.csv, DIR/summary.json and "
-        "one conditioning map per slice.",
+        help="reachable workspace, conditioning and singularity (error amplification) maps on a grid",
+        description="Reachability (with the per-chain reason where a point cannot be reached), "
+        "conditioning and error amplification of the nominal robot on a grid, with the points "
+        "near a parallel (type-II) singularity. Writes DIR/grid.csv, DIR/summary.json (per slice: "
+        "how many reachable points are near singular and where), one conditioning map and one "
+        "amplification map (with the singular locus) per slice.",
     )
     add_robot_option(p, "paper")
     p.add_argument("--grid", required=True, metavar="SPEC", help=GRID_HELP)
+    from ._common import add_singular_options
+
+    add_singular_options(p, refuse=False)  # --max-amplification (mm/mm)
     p.add_argument("--no-figures", action="store_true", help="write no figures")
     p.add_argument("--overwrite", action="store_true", help="replace DIR if it exists and is not empty")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
@@ -257,8 +267,8 @@ def _stat_columns(res, spec: bool):
         names += [f"{qn}_mean_mm", f"{qn}_std_mm"] + [f"{qn}_abs_{p}_mm" for p in lv] + [f"{qn}_abs_max_mm"]
         arrays += [res.mean[:, q], res.std[:, q]] + [res.percentiles[:, q, j] for j in range(len(lv))]
         arrays += [res.max[:, q]]
-    names += ["rms_mm", "n_ok", "n_failed"]
-    arrays += [res.rms, res.n_ok, res.n_failed]
+    names += ["rms_mm", "n_ok", "n_failed", "n_singular", "singular_fraction"]
+    arrays += [res.rms, res.n_ok, res.n_failed, res.n_singular, res.n_singular / res.n_samples]
     if spec:
         r = res.reliability
         names += ["reliability", "reliability_lo", "reliability_hi"]
@@ -321,7 +331,8 @@ def _summary(args, res, robot, tol, points_source: str) -> dict:
         "inputs": {"robot": args.robot, "robot_file": robot.to_dict(), "tolerances": args.tolerances,
                    "tolerance_file": tol.to_dict(), "samples": res.n_samples, "seed": res.seed,
                    "points": int(res.points.shape[0]), "points_from": points_source,
-                   "spec_mm": args.spec_mm, "confidence": args.confidence},
+                   "spec_mm": args.spec_mm, "confidence": args.confidence,
+                   "max_amplification_mm_per_mm": res.max_amplification},
         "overall": overall,
         "reliability": rel,
         "shares": {"method": "first-order Sobol indices, given-data (binning) estimator with ANOVA bias "
@@ -333,6 +344,17 @@ def _summary(args, res, robot, tol, points_source: str) -> dict:
         "failures": {"robot_points_not_reached": int(res.n_failed.sum()),
                      "description": "sampled robots that cannot reach a commanded pose; excluded from "
                                     "the error statistics, counted outside the spec"},
+        "singular": {"max_amplification_mm_per_mm": res.max_amplification,
+                     "robot_points_near_singular": int(res.n_singular.sum()),
+                     "fraction": float(res.n_singular.sum() / (res.n_samples * res.points.shape[0])),
+                     "points_with_near_singular_robots": int(np.count_nonzero(res.n_singular)),
+                     "worst_point": {"index": int(np.argmax(res.n_singular)),
+                                     "singular_fraction": float(res.n_singular.max() / res.n_samples)},
+                     "description": "sampled robots whose reached pose is near a parallel (type-II) "
+                                    "singularity: error amplification (tool mm per mm of driven-arm "
+                                    "error) above max_amplification, or refused by the forward "
+                                    "kinematics; excluded from the error statistics and the shares, "
+                                    "counted outside the spec"},
         "accuracy": {"percentile_relative_accuracy": res.percentile_relative_accuracy,
                      "percentiles": "from a log-binned histogram: within the stated relative accuracy "
                                     "of the exact sample percentile (inverted-CDF definition)",
@@ -344,9 +366,11 @@ def _summary(args, res, robot, tol, points_source: str) -> dict:
 
 def run_tolerance(args: argparse.Namespace) -> int:
     from ..tolerance import load_tolerances, run_monte_carlo
+    from ._common import max_amplification
 
     if args.address and args.scheduler != "dask":
         raise DeltaCompError("--address needs --scheduler dask")
+    limit = max_amplification(args)  # validated before anything is created
     robot = robot_from_args(args)
     tol = load_tolerances(args.tolerances)
     out = OutputDir(args.out, overwrite=args.overwrite)
@@ -357,7 +381,8 @@ def run_tolerance(args: argparse.Namespace) -> int:
             confidence=args.confidence, percentiles=PERCENTILES, chunk_size=args.chunk_size,
             workers=args.workers, scheduler=args.scheduler, address=args.address,
             dask_timeout_s=args.dask_timeout_s, sobol_samples=args.sobol_samples,
-            histogram_cells=args.histogram_mib * (1 << 20) // 8, progress=not args.quiet)
+            histogram_cells=args.histogram_mib * (1 << 20) // 8, progress=not args.quiet,
+            max_amplification=limit)
         names, arrays = _stat_columns(res, args.spec_mm is not None)
         if ws is not None:
             ok = ws.reachable.reshape(-1)
@@ -403,6 +428,10 @@ def _report(args, res) -> None:
         r = res.reliability
         msg += (f"; P(|dP| <= {r.spec_mm:g} mm) = {r.overall_p:.4f} "
                 f"[{r.overall_lo:.4f}, {r.overall_hi:.4f}]")
+    ns = int(res.n_singular.sum())
+    if ns:
+        msg += (f"; {ns} robot-points ({ns / (res.n_samples * res.points.shape[0]):.3%}) near a "
+                f"parallel singularity (amplification > {res.max_amplification:g} mm/mm) left out")
     print(msg, file=sys.stderr)
     print(f"wrote {args.out}", file=sys.stderr)
 
@@ -428,12 +457,14 @@ def _tolerance_figures(path: Path, res, x, xlabel, ws, map_percentile) -> None:
 # --------------------------------------------------------------------------- workspace
 def run_workspace(args: argparse.Namespace) -> int:
     from ..workspace import GridSpec, workspace_map
+    from ._common import max_amplification
 
+    limit = max_amplification(args)  # validated before anything is created
     robot = robot_from_args(args)
     grid = GridSpec.parse(args.grid)
     out = OutputDir(args.out, overwrite=args.overwrite)
     try:
-        ws = workspace_map(robot, grid)
+        ws = workspace_map(robot, grid, max_amplification=limit)
         if not ws.reachable.any():
             raise DeltaCompError(f"--grid {grid}: no grid point is reachable by the robot "
                                  f"({grid.n_points} points tried)")
@@ -443,28 +474,41 @@ def run_workspace(args: argparse.Namespace) -> int:
         th = np.degrees(ws.theta.reshape(-1, 3))
         names = list(POINT_COLUMNS) + ["reachable", "reason1", "reason2", "reason3",
                                        "theta1_deg", "theta2_deg", "theta3_deg", "cond",
-                                       "sigma_min_mm_per_rad", "sigma_max_mm_per_rad", "parallel", "serial"]
+                                       "sigma_min_mm_per_rad", "sigma_max_mm_per_rad", "parallel", "serial",
+                                       "amplification_mm_per_mm", "amplification_mm_per_rad",
+                                       "near_singular", "parallel_signed"]
         arrays = [p[:, 0], p[:, 1], p[:, 2], np.where(ok, "true", "false"),
                   reason[:, 0], reason[:, 1], reason[:, 2], th[:, 0], th[:, 1], th[:, 2]]
         arrays += [getattr(ws, f).reshape(-1) for f in ("cond", "sigma_min", "sigma_max", "parallel", "serial")]
+        ns = ws.near_singular.reshape(-1)
+        arrays += [ws.amplification.length.reshape(-1), ws.amplification.joint.reshape(-1),
+                   np.where(ok, np.where(ns, "true", "false"), ""),  # empty where unreachable
+                   ws.parallel_signed.reshape(-1)]
         cols, rows = columns_from_arrays(None, names, arrays)
         write_csv(out.path / "grid.csv", cols, rows)
         summary = {"command": "deltacomp workspace", "robot": args.robot, "robot_file": robot.to_dict(),
                    "reason_codes": {str(k): v for k, v in REASONS.items()},
-                   "cond": "condition number of dT/dtheta", **ws.summary()}
+                   "cond": "condition number of dT/dtheta",
+                   "parallel_signed": "determinant of the unit driven-arm directions, positive in the "
+                                      "working assembly mode, negative in the other (reason 4), 0 at a "
+                                      "type-II singularity; NaN where a chain cannot reach the point",
+                   **ws.summary()}
         _write_json(out.path / "summary.json", summary)
         if not args.no_figures:
             import matplotlib
 
             matplotlib.use("Agg")
-            from ..plotting import plot_conditioning_map
+            from ..plotting import plot_amplification_map, plot_conditioning_map
 
             for k in range(grid.shape[0]):
                 _save(plot_conditioning_map(ws, slice_index=k), out.path / _slice_name("conditioning_map", grid, k))
+                _save(plot_amplification_map(ws, slice_index=k),
+                      out.path / _slice_name("amplification_map", grid, k))
         out.commit()
     except BaseException:
         out.abort()
         raise
     s = ws.summary()
-    print(f"{s['reachable']} of {s['points']} grid points reachable; wrote {args.out}", file=sys.stderr)
+    print(f"{s['reachable']} of {s['points']} grid points reachable, {s['near_singular']} of them near "
+          f"singular (error amplification > {limit:g} mm/mm); wrote {args.out}", file=sys.stderr)
     return 0
