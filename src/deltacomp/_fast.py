@@ -335,25 +335,36 @@ def _fwd_scales(Q, qo):
 def _fwd_point(t1, t2, t3,
                ca1, sa1, kr1, a1, d1, D1, c1s,
                ca2, sa2, kr2, a2, d2, D2, c2s,
-               ca3, sa3, kr3, a3, d3, D3, c3s, sig, libm, delta, hcmin, ccc, tol):
+               ca3, sa3, kr3, a3, d3, D3, c3s, sig, mode, delta, hcmin, ccc, tol):
     """Forward kinematics of one pose: (x, y, z, reason code, error bound); the formulas and
     their order are those of :func:`deltacomp.kinematics.solve_forward`; ``sig``:
-    :func:`_home_sign_p`; ``delta, hcmin, ccc, tol``: :func:`_fwd_scales`."""
+    :func:`_home_sign_p`; ``delta, hcmin, ccc, tol``: :func:`_fwd_scales`; ``mode`` (a
+    compile-time constant) ``libm + 2 precise``: libm's sin/cos instead of :func:`sincos`, and
+    the precise miss test of :func:`_spheres` (one argument for both: numba does not inline a
+    function of 30 arguments)."""
+    libm = (mode & 1) != 0
     s1x, s1y, s1z = _elbow(t1 + d1, ca1, sa1, kr1, a1, D1, libm)
     s2x, s2y, s2z = _elbow(t2 + d2, ca2, sa2, kr2, a2, D2, libm)
     s3x, s3y, s3z = _elbow(t3 + d3, ca3, sa3, kr3, a3, D3, libm)
     px, py, pz, code, bound = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
-                                       c1s, c2s, c3s, sig, delta, hcmin, ccc, tol)
+                                       c1s, c2s, c3s, sig, delta, hcmin, ccc, tol, (mode & 2) != 0)
     finite = abs(t1) < math.inf and abs(t2) < math.inf and abs(t3) < math.inf
     return px, py, pz, (code if finite else 3), (bound if finite else math.nan)
 
 
 @njit(inline="always", **_OPTS)
 def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
-             delta, hcmin, ccc, tol):
+             delta, hcmin, ccc, tol, precise):
     """The point at distance ``c_i`` (``c_is = c_i^2``) from the three sphere centres on the
     ``-sig n`` side of their plane (the working mode, :func:`_home_sign_p`), checked against the
-    loop closure (``kinematics._reference_solve_forward``): (x, y, z, code, bound)."""
+    loop closure (``kinematics._reference_solve_forward``): (x, y, z, code, bound).
+
+    ``precise`` (a compile-time constant at every call): decide a negative remainder beyond
+    ``1e-12 c1^2`` as a miss (1) or as undecidable near a singularity (4) by its rounding bound.
+    Without it every such pose is code 1; it is either 1 or 4 (never 0: its foot point has
+    ``s = 0`` and so no finite bound), so callers that only need "no solution" skip the test
+    (it costs ~20 % of the vectorised forward, measured) and :func:`_fwd_block` redoes the few
+    code-1 poses precisely."""
     e2x = s2x - s1x
     e2y = s2y - s1y
     e2z = s2z - s1z
@@ -369,23 +380,27 @@ def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
     ny = e2z * e3x - e2x * e3z
     nz = e2x * e3y - e2y * e3x
     det = nx * nx + ny * ny + nz * nz
-    u = (g33 * b2 - g23 * b3) / det
-    v = (g22 * b3 - g23 * b2) / det
+    # one division for three (measured: the verification below then costs ~nothing extra)
+    inv = 1.0 / det
+    u = (g33 * b2 - g23 * b3) * inv
+    v = (g22 * b3 - g23 * b2) * inv
     hx = u * e2x + v * e3x
     hy = u * e2y + v * e3y
     hz = u * e2z + v * e3z
     hh = hx * hx + hy * hy + hz * hz
     rem = c1s - hh
-    s = math.sqrt((rem if rem > 0.0 else 0.0) / det)
+    s = math.sqrt((rem if rem > 0.0 else 0.0) * inv)
     s = -sig * s
-    # a miss only beyond the rounding of rem (kinematics._miss), squared and multiplied out:
-    # no sqrt, no division
-    ea = abs(g33 * b2) + abs(g23 * b3)
-    eb = abs(g22 * b3) + abs(g23 * b2)
     excess = -rem - 1e-12 * c1s
-    miss = excess > 0.0 and (excess * excess) * (det * det) > (8.0 * hh) * (
-        (16.0 * _EPS * _EPS) * (ea * ea * g22 + eb * eb * g33)
-        + ((4.0 * delta * delta) * hh * (g22 + g33)) * det)
+    miss = excess > 0.0
+    if precise:
+        # a miss only beyond the rounding of rem (kinematics._miss), squared and multiplied
+        # out: no sqrt, no division
+        ea = abs(g33 * b2) + abs(g23 * b3)
+        eb = abs(g22 * b3) + abs(g23 * b2)
+        miss = miss and (excess * excess) * (det * det) > (8.0 * hh) * (
+            (16.0 * _EPS * _EPS) * (ea * ea * g22 + eb * eb * g33)
+            + ((4.0 * delta * delta) * hh * (g22 + g33)) * det)
     px = (s1x + hx) + s * nx
     py = (s1y + hy) + s * ny
     pz = (s1z + hz) + s * nz
@@ -418,7 +433,7 @@ def _fwd_point_q(t1, t2, t3, Q, qo, libm):
                       Q[qo], Q[qo + 1], Q[qo + 2], Q[qo + 3], Q[qo + 5], Q[qo + 6], Q[qo + 8],
                       Q[o2], Q[o2 + 1], Q[o2 + 2], Q[o2 + 3], Q[o2 + 5], Q[o2 + 6], Q[o2 + 8],
                       Q[o3], Q[o3 + 1], Q[o3 + 2], Q[o3 + 3], Q[o3 + 5], Q[o3 + 6], Q[o3 + 8],
-                      _home_sign(Q, qo), libm, delta, hcmin, ccc, tol)
+                      _home_sign(Q, qo), 3 if libm else 2, delta, hcmin, ccc, tol)
 
 
 # ---------------------------------------------------------------------------- block processors
@@ -549,7 +564,7 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd):
         O1[i], O2[i], O3[i], code[i], BD[i] = _fwd_point(
             T1[i], T2[i], T3[i],
             ca1, sa1, kr1, a1, d1, D1, c1s, ca2, sa2, kr2, a2, d2, D2, c2s,
-            ca3, sa3, kr3, a3, d3, D3, c3s, sig, False, delta, hcmin, ccc, tol)
+            ca3, sa3, kr3, a3, d3, D3, c3s, sig, 0, delta, hcmin, ccc, tol)
     big = False
     for i in range(m):
         o = o0 + i
@@ -559,13 +574,14 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd):
         reason[o] = code[i]
         reach[o] = code[i] == 0
         bnd[o] = BD[i]
-        big = big or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
-    if big:  # rare: huge angles need libm's exact argument reduction
+        big = big or code[i] == 1 or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
+    if big:  # rare: huge angles need libm's exact argument reduction, misses the precise test
         for i in range(m):
-            if max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
+            if code[i] != 1 and max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
                 continue
             o = o0 + i
-            px, py, pz, c, bd = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo, True)
+            libm = not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
+            px, py, pz, c, bd = _fwd_point_q(T1[i], T2[i], T3[i], Q, qo, libm)
             out[3 * o] = px
             out[3 * o + 1] = py
             out[3 * o + 2] = pz
@@ -1081,7 +1097,7 @@ def _compensate(x, y, z, Qn, qn, Qa, qa, sign, tol, max_iter, th, thn, vv):
             N1, M1, N2, M2, N3, M3 = c1, s1, c2, s2, c3, s3
         px, py, pz, kf, _bd = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
                                        Qa[qa + 8], Qa[a1 + 8], Qa[a2 + 8], sig_a,
-                                       delta, hcmin, ccc, ftol)
+                                       delta, hcmin, ccc, ftol, False)
         if kf != 0:
             status = 2
             break
@@ -1215,7 +1231,7 @@ def _comp_block(blk, nb, P, pA, pB, Qn, nA, nB, Qa, aA, aB, B, sign, tol, max_it
                                                     naa3, ncc3, ca3, sa3, kr3, a3, D3, cd3, sd3,
                                                     sign)
             px, py, pz, kf, _bd = _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z,
-                                           c1s, c2s, c3s, sig_a, delta, hcmin, ccc, ftol)
+                                           c1s, c2s, c3s, sig_a, delta, hcmin, ccc, ftol, False)
             rx = px - X[i]
             ry = py - Y[i]
             rz = pz - Z[i]
