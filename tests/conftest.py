@@ -63,3 +63,14 @@ def table2() -> dc.DeltaRobot:
 @pytest.fixture
 def trajectory() -> np.ndarray:
     return dc.paper_trajectory(dc.paper_times())
+
+
+@pytest.fixture(params=dc.backends.registered_backends())
+def each_backend(request):
+    """Run the test once per registered backend, inside ``with dc.backend(name):``; a backend
+    that cannot run here is reported as skipped (never silently compared with itself)."""
+    name = request.param
+    if name not in dc.available_backends():
+        pytest.skip(f"backend {name!r} is not available here")
+    with dc.backend(name):
+        yield name

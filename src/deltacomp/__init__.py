@@ -24,10 +24,13 @@ from .geometry import (
     ErrorParams,
     load_robot,
 )
+from .backends import available_backends, backend
 from .kinematics import (
+    Amplification,
     Conditioning,
     ForwardResult,
     InverseResult,
+    amplification,
     conditioning,
     dh_chain,
     solve_forward,
@@ -79,6 +82,7 @@ __all__ = [
     "MODELS",
     "ChainArrays",
     "ClearanceWorstCase",
+    "Amplification",
     "Conditioning",
     "ConvergenceError",
     "DeltaCompError",
@@ -104,6 +108,9 @@ __all__ = [
     "load_tolerances",
     "run_monte_carlo",
     "workspace_map",
+    "amplification",
+    "available_backends",
+    "backend",
     "conditioning",
     "dh_chain",
     "load_robot",

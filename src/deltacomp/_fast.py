@@ -61,6 +61,7 @@ __all__ = [
     "compensate_point",
 ]
 
+from . import backends as _backends
 from .kinematics import FORWARD_ROUNDING, FORWARD_RTOL, NPAR  # table: cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
 
 _EPS = float(np.finfo(np.float64).eps)
@@ -605,6 +606,7 @@ def _fwd_run(blk0, blk1, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd):
 # ---------------------------------------------------------------------------- threads
 _threads = max(1, int(os.environ.get("NUMBA_NUM_THREADS", 0) or os.cpu_count() or 1))
 _pool: ThreadPoolExecutor | None = None
+_pool_size = 0
 _pool_lock = threading.Lock()
 
 
@@ -641,16 +643,20 @@ def get_threads() -> int:
 
 def _run(kernel, n, A, B, args):
     """Run ``kernel(blk0, blk1, nb, *args)`` over all blocks, on several threads if large."""
-    global _pool
+    global _pool, _pool_size
     nb = (B + BLOCK - 1) // BLOCK
     nblk = A * nb
-    nt = min(_threads, nblk) if n >= PARALLEL_MIN else 1
+    want = _backends.threads() or _threads  # a backend(..., threads=N) block, else the default
+    nt = min(want, nblk) if n >= PARALLEL_MIN else 1
     if nt <= 1:
         kernel(0, nblk, nb, *args)
         return
     with _pool_lock:
-        if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=_threads, thread_name_prefix="deltacomp")
+        if _pool is None or _pool_size < nt - 1:
+            if _pool is not None:
+                _pool.shutdown(wait=False)
+            _pool_size = max(nt - 1, _threads - 1, 1)
+            _pool = ThreadPoolExecutor(max_workers=_pool_size, thread_name_prefix="deltacomp")
         pool = _pool
     cuts = [nblk * k // nt for k in range(nt + 1)]
     futures = [pool.submit(kernel, cuts[k], cuts[k + 1], nb, *args) for k in range(1, nt)]

@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from .error_models import MODELS, position_error
 from .exceptions import ConvergenceError, DeltaCompError, SingularPoseError, UnreachableError
 from .geometry import DeltaRobot
-from .kinematics import _fast as _kinematics_fast
+from .backends import kernels
 from .kinematics import as_batch3, solve_inverse
 
 __all__ = [
@@ -282,12 +282,12 @@ def compensate(
         raise DeltaCompError(f"predictor: expected a name or a callable, got {predictor!r}")
 
     P = as_batch3(points, "points")
-    if name == "exact" and isinstance(predictor, str) and _fast_kernels() is not None:
+    if name == "exact" and isinstance(predictor, str) and kernels() is not None:
         res = _exact_compiled(robot, P, tol, max_iter)
         if on_failure == "raise" and not res.converged.all():
             res.raise_if_failed()
         return res
-    if name == "direct" and isinstance(predictor, str) and _fast_kernels() is not None:
+    if name == "direct" and isinstance(predictor, str) and kernels() is not None:
         res = _direct_compiled(robot, P, tol)
         if on_failure == "raise" and not res.converged.all():
             res.raise_if_failed()
@@ -380,7 +380,7 @@ def _exact_compiled(robot: DeltaRobot, P, tol: float, max_iter: int) -> Compensa
     The kernels count evaluations (nominal inverse + actual forward), the scheme counts bias
     updates, hence ``max_iter + 1`` and ``iterations - 1``.
     """
-    fast = _fast_kernels()
+    fast = kernels()
     Qn, Qa = robot._nominal_kernel_table, robot._kernel_table
     shape = P.shape[:-1]
     if shape == ():
@@ -441,7 +441,7 @@ def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
     robot's own inverse checked by its forward (the residual), and the nominal forward of the
     result (the equivalent biased target). The NumPy route of :func:`compensate` computes the
     same through the kinematics' result objects; the tests compare the two."""
-    fast = _fast_kernels()
+    fast = kernels()
     qn, qa = robot._nominal_kernel_table.reshape(3, -1), robot._kernel_table.reshape(3, -1)
     shape = P.shape[:-1]
     Pf = P.reshape(-1, 3)
@@ -473,10 +473,6 @@ def _direct_compiled(robot: DeltaRobot, P, tol: float) -> CompensationResult:
         predictor="direct",
         tol=tol,
     )
-
-
-def _fast_kernels():
-    return _kinematics_fast()
 
 
 # --------------------------------------------------------------------------- curve fits

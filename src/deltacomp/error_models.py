@@ -31,7 +31,8 @@ from numpy.typing import ArrayLike, NDArray
 from .exceptions import DeltaCompError, SingularPoseError
 from .geometry import PER_CHAIN_SOURCES, SOURCE_UNITS, ChainArrays, DeltaRobot, ErrorParams
 from .kinematics import as_batch3, elbow_tangents, loop_vectors, solve_forward, solve_inverse
-from .kinematics import _fast as _kernels, param_table
+from .backends import kernels
+from .kinematics import param_table
 
 __all__ = [
     "MODELS",
@@ -138,7 +139,7 @@ def parameter_jacobian(
     SingularPoseError
         Where the driven arms are (numerically) coplanar, ``J_P`` is singular.
     """
-    fast = _kernels()
+    fast = kernels()
     if fast is not None:  # compiled kernel; the reference below raises the singular-pose error
         K, bad = fast.parameter_jacobian(as_batch3(points, "points"), as_batch3(theta, "theta"),
                                          param_table(chains))
@@ -231,14 +232,14 @@ def transfer_coefficients(
     check_model(model, LINEAR_MODELS)
     nominal, p, res = _nominal_pose(robot, points, unreachable)
     if model == "paper":
-        fast = _kernels()
+        fast = kernels()
         if fast is not None:
             return fast.paper_coefficients(res.theta, res.theta2, res.theta3,
                                            param_table(nominal.chains()))
         return _paper_coefficients(nominal, res.theta, res.theta2, res.theta3)
     ok = res.reachable
     theta = np.where(ok[..., None], res.theta, 0.0)
-    fast = _kernels()
+    fast = kernels()
     if fast is not None:
         every = bool(ok.all())
         K, bad = fast.parameter_jacobian(p if every else np.where(ok[..., None], p, 0.0),
@@ -270,7 +271,7 @@ def position_error(
         assume) raise :class:`~deltacomp.UnreachableError` or give NaN.
     """
     check_model(model)
-    fast = _kernels()
+    fast = kernels()
     if fast is not None and model in LINEAR_MODELS:  # fused kernel: dP without forming K
         nominal = robot.nominal()
         dP, flags = fast.model_error(as_batch3(points, "points"), param_table(nominal.chains()),

@@ -35,20 +35,21 @@ Backends
 compiled kernels of :mod:`deltacomp._fast` when numba can be imported, else the NumPy functions
 ``_reference_solve_inverse`` / ``_reference_solve_forward`` of this module, which are the
 reference the kernels are tested against (1e-12 rad, 1e-9 mm, identical reason codes).
-:func:`backend` tells which is in use, :func:`set_backend` or the environment variable
-``DELTACOMP_NO_NUMBA=1`` select the NumPy path. See ``docs/performance.md``.
+:func:`backend` tells which is in use; ``with backend("numpy"):`` selects the NumPy path for
+a block (per thread and task, :mod:`deltacomp.backends`), the environment variable
+``DELTACOMP_NO_NUMBA=1`` for the process. See ``docs/performance.md``.
 """
 
 from __future__ import annotations
 
 import contextlib
 
-import os
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import backends as _backends
 from .exceptions import ShapeError, UnreachableError
 from .geometry import ChainArrays
 
@@ -116,81 +117,47 @@ _SQRT3 = float(np.sqrt(3.0))
 _BRANCHES = {"outward": -1.0, "inward": 1.0}
 
 # --------------------------------------------------------------------------- backends
-#: Environment variable that, set to anything but "" or "0" before the first kinematic call,
-#: keeps deltacomp on the NumPy reference path even when numba is installed.
-NO_NUMBA_ENV = "DELTACOMP_NO_NUMBA"
-_fast_mod = None  # the deltacomp._fast module, False for the NumPy path, None: not decided yet
-_fast_error: str | None = None
+# The selection lives in deltacomp.backends (a registry and a context variable); these names
+# stay for callers of the earlier API.
+NO_NUMBA_ENV = _backends.NO_NUMBA_ENV
 
 
-def _fast():
-    """The compiled kernels module, or None on the NumPy path (decided on the first call)."""
-    global _fast_mod, _fast_error
-    if _fast_mod is None:
-        if os.environ.get(NO_NUMBA_ENV, "") not in ("", "0"):
-            _fast_mod, _fast_error = False, f"{NO_NUMBA_ENV} is set"
-        else:
-            try:
-                from . import _fast as mod
-            except ImportError as exc:  # numba missing or broken: the NumPy reference path
-                _fast_mod, _fast_error = False, f"numba not importable: {exc}"
-            else:
-                _fast_mod = mod
-    return _fast_mod or None
-
-
-def backend() -> str:
-    """``'numba'`` if the compiled kernels are in use, else ``'numpy'`` (the reference path).
-
-    The choice is made on the first kinematic call: numba if it imports and the environment
-    variable ``DELTACOMP_NO_NUMBA`` is unset (or ``0``); :func:`set_backend` overrides it.
-    """
-    return "numba" if _fast() is not None else "numpy"
+def backend(name: str | None = None, *, threads: int | None = None):
+    """``backend()``: the backend in effect, ``'numba'`` or ``'numpy'``; ``with
+    backend("numpy"):`` selects one for a block. See :func:`deltacomp.backends.backend`."""
+    return _backends.backend(name, threads=threads)
 
 
 def set_backend(name: str | None) -> None:
-    """Select ``'numba'`` or ``'numpy'`` for the whole process; ``None`` decides afresh.
+    """Set the process default backend (outside any ``backend(...)`` block); ``None`` decides
+    afresh. Prefer the scoped ``with deltacomp.backend(name):``.
 
     Raises
     ------
     ImportError
         ``'numba'`` was asked for and numba cannot be imported.
     """
-    global _fast_mod, _fast_error
-    if name is None:
-        _fast_mod = None
-    elif name == "numpy":
-        _fast_mod, _fast_error = False, "set_backend('numpy')"
-    elif name == "numba":
-        from . import _fast as mod
-
-        _fast_mod, _fast_error = mod, None
-    else:
-        raise ValueError(f"backend: expected 'numba', 'numpy' or None, got {name!r}")
+    _backends.set_default(name)
 
 
 @contextlib.contextmanager
 def keep_backend():
-    """Context manager: whatever :func:`set_backend` calls happen inside, the choice before the
-    block is restored after it (the CLI runs each command in one)."""
-    global _fast_mod, _fast_error
-    saved = (_fast_mod, _fast_error)
+    """Context manager: the process default and this context's selection before the block are
+    restored after it, whatever :func:`set_backend` or :func:`deltacomp.backends.select` calls
+    happen inside (the CLI runs each command in one)."""
+    saved = list(_backends._default)
+    token = _backends._scoped.set(_backends._scoped.get())
     try:
         yield
     finally:
-        _fast_mod, _fast_error = saved
+        _backends._scoped.reset(token)
+        _backends._default[:] = saved
 
 
-@contextlib.contextmanager
 def use_backend(name: str | None):
-    """Context manager: :func:`set_backend` ``name`` inside the block, the previous choice after."""
-    global _fast_mod, _fast_error
-    saved = (_fast_mod, _fast_error)
-    set_backend(name)
-    try:
-        yield
-    finally:
-        _fast_mod, _fast_error = saved
+    """Context manager: ``name`` inside the block (``None``: the process default), the previous
+    choice after; the same as ``backend(name)`` (kept for callers of the earlier API)."""
+    return _backends.backend(name if name is not None else _backends._default_name())
 
 
 #: Number of parameters per chain of the kernels' parameter table, see :func:`param_table`.
@@ -442,7 +409,7 @@ def _solve_inverse(points, chains: ChainArrays, table, branch: str) -> InverseRe
     p = as_batch3(points, "points")
     if branch not in _BRANCHES:
         raise ValueError(f"branch: expected one of {sorted(_BRANCHES)}, got {branch!r}")
-    fast = _fast()
+    fast = _backends.kernels()
     if fast is None:
         return _reference_solve_inverse(p, chains, branch=branch)
     if table is None:
@@ -629,7 +596,7 @@ def solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardResult:
 def _solve_forward(theta, chains: ChainArrays, table) -> ForwardResult:
     """:func:`solve_forward` with an optional precomputed :func:`param_table` of ``chains``."""
     th = as_batch3(theta, "theta")
-    fast = _fast()
+    fast = _backends.kernels()
     if fast is None:
         return _reference_solve_forward(th, chains)
     if table is None:
@@ -763,7 +730,7 @@ def robot_inverse(robot, points: ArrayLike, branch: str, unreachable: str) -> ND
     """:meth:`DeltaRobot.inverse <deltacomp.geometry.DeltaRobot.inverse>`: a single point of
     shape (3,) goes straight to a compiled scalar kernel (about 1 us), anything else to
     :func:`inverse`; both give the same bits."""
-    fast = _fast()
+    fast = _backends.kernels()
     if fast is not None and branch in _BRANCHES and unreachable in ("raise", "nan"):
         xyz = _as_xyz(points)
         if xyz is not None:
@@ -779,20 +746,20 @@ def robot_inverse(robot, points: ArrayLike, branch: str, unreachable: str) -> ND
 def robot_solve_inverse(robot, points: ArrayLike, branch: str = "outward") -> InverseResult:
     """:meth:`DeltaRobot.solve_inverse <deltacomp.geometry.DeltaRobot.solve_inverse>` (with the
     robot's cached parameter table)."""
-    table = robot._kernel_table.reshape(3, NPAR) if _fast() is not None else None
+    table = robot._kernel_table.reshape(3, NPAR) if _backends.kernels() is not None else None
     return _solve_inverse(points, robot.chains(), table, branch)
 
 
 def robot_solve_forward(robot, theta: ArrayLike) -> ForwardResult:
     """:meth:`DeltaRobot.solve_forward <deltacomp.geometry.DeltaRobot.solve_forward>`."""
-    table = robot._kernel_table.reshape(3, NPAR) if _fast() is not None else None
+    table = robot._kernel_table.reshape(3, NPAR) if _backends.kernels() is not None else None
     return _solve_forward(theta, robot.chains(), table)
 
 
 def robot_forward(robot, theta: ArrayLike, unreachable: str) -> NDArray[np.float64]:
     """:meth:`DeltaRobot.forward <deltacomp.geometry.DeltaRobot.forward>`, with the same
     single-point fast path as :func:`robot_inverse`."""
-    fast = _fast()
+    fast = _backends.kernels()
     if fast is not None and unreachable in ("raise", "nan"):
         t = _as_xyz(theta)
         if t is not None:

@@ -7,6 +7,7 @@ assembles them and turns library errors into one clear line on stderr and a non-
 from __future__ import annotations
 
 import argparse
+import contextvars
 import sys
 from typing import Sequence
 
@@ -36,11 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from ..kinematics import keep_backend
-
     try:
-        with keep_backend():  # a command may choose the NumPy path for a small input
-            return int(args.func(args) or 0)
+        # each command in a context of its own: one that selects the NumPy path for a small
+        # input (backends.select) changes nothing outside it
+        return int(contextvars.copy_context().run(args.func, args) or 0)
     except DeltaCompError as exc:
         print(f"deltacomp {args.command}: error: {exc}", file=sys.stderr)
         return 1

@@ -46,11 +46,11 @@ SMALL_BATCH_ROWS = 100_000
 def numpy_for_small_input(n_rows: int) -> None:
     """Select the NumPy reference backend for the rest of the command when the input has fewer
     than :data:`SMALL_BATCH_ROWS` rows (the two backends agree to 1e-12 rad / 1e-9 mm); the
-    CLI's ``main`` restores the previous choice after the command."""
+    CLI's ``main`` runs each command in its own context, so the choice ends with the command."""
     if n_rows < SMALL_BATCH_ROWS:
-        from ..kinematics import set_backend
+        from ..backends import select
 
-        set_backend("numpy")
+        select("numpy")
 
 
 #: File endings ``--plot`` accepts (matplotlib writes the format the ending names).

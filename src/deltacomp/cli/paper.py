@@ -30,12 +30,12 @@ def run_paper(args: argparse.Namespace) -> int:
     matplotlib.use("Agg")
     from ..paper_example import PAPER_FIT, PAPER_ITER, UNCOMP, run_paper_example, write_paper_outputs
 
-    from .. import kinematics
+    from ..backends import backend
 
     t0 = time.perf_counter()
     # 31 points: the NumPy reference path (same results to 1e-9 mm, tests/test_fast.py) runs
     # this job in under 3 s, while compiling the kernels on a fresh install takes about 30 s once.
-    with kinematics.use_backend("numpy"):
+    with backend("numpy"):
         ex = run_paper_example()
         files = write_paper_outputs(ex, args.out)  # summary.json's singularity solves a few inverses
         sg = ex.singularity()

@@ -1,0 +1,239 @@
+"""Computation backends: which implementation of the kinematic kernels runs.
+
+A backend is a name and a loader in a small registry: ``'numba'`` (the compiled kernels of
+:mod:`deltacomp._fast`) and ``'numpy'`` (the plain NumPy reference functions, no kernels). The
+choice is state that changes behaviour, so it is explicit and scoped:
+
+* :func:`backend` with no argument names the backend in effect; ``with backend("numpy"):``
+  selects one for the block. The selection lives in a :class:`contextvars.ContextVar`, so it is
+  per thread and per asyncio task: a block in one thread never changes another's. Work that
+  deltacomp fans out (the kernels' own threads, Monte Carlo chunks on threads or on Dask
+  workers) carries the caller's choice with it (:func:`carry`, :func:`current_state`).
+* Outside any block the process default applies: numba if it can be imported and the
+  environment variable ``DELTACOMP_NO_NUMBA`` is unset (or ``0``), else numpy. It is decided on
+  first use; :func:`set_default` changes it (the old ``kinematics.set_backend``).
+* ``threads=`` (a property of the backend scope) sets the number of threads of the batched
+  kernels for the block; results never depend on it.
+
+numba is a core dependency (``pyproject.toml``); the NumPy path exists as the reference the
+kernels are tested against and for machines where numba cannot be imported.
+
+This module is at the bottom of the package: it imports nothing of deltacomp at import time.
+"""
+
+from __future__ import annotations
+
+import contextvars
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+__all__ = [
+    "NO_NUMBA_ENV",
+    "backend",
+    "available_backends",
+    "registered_backends",
+    "register_backend",
+    "set_default",
+    "select",
+    "kernels",
+    "threads",
+    "carry",
+    "current_state",
+    "BackendState",
+]
+
+#: Environment variable that, set to anything but "" or "0" before the first kinematic call,
+#: keeps deltacomp on the NumPy reference path even when numba is installed.
+NO_NUMBA_ENV = "DELTACOMP_NO_NUMBA"
+
+
+def _load_numba() -> ModuleType:
+    from . import _fast
+
+    return _fast
+
+
+#: name -> loader; a loader returns the kernels module, or None for the NumPy reference path,
+#: and raises ImportError if the backend cannot run here.
+_LOADERS: dict[str, Callable[[], ModuleType | None]] = {"numba": _load_numba, "numpy": lambda: None}
+_loaded: dict[str, ModuleType | None] = {}
+_errors: dict[str, str] = {}
+_default: list[str] = []  # [] until decided
+_scoped: contextvars.ContextVar[str | None] = contextvars.ContextVar("deltacomp_backend", default=None)
+_scoped_threads: contextvars.ContextVar[int | None] = contextvars.ContextVar(
+    "deltacomp_threads", default=None)
+
+
+def register_backend(name: str, loader: Callable[[], ModuleType | None]) -> None:
+    """Add a backend: ``loader()`` returns a module with the kernel entry points of
+    :mod:`deltacomp._fast` (or None for the NumPy path) and raises ImportError if unavailable."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"backend name: expected a non-empty string, got {name!r}")
+    _LOADERS[name] = loader
+    _loaded.pop(name, None)
+    _errors.pop(name, None)
+
+
+def registered_backends() -> list[str]:
+    """Every registered backend name, whether or not it can run here."""
+    return sorted(_LOADERS)
+
+
+def _load(name: str) -> ModuleType | None:
+    if name not in _LOADERS:
+        raise ValueError(f"backend: expected one of {', '.join(map(repr, registered_backends()))}, "
+                         f"got {name!r}")
+    if name not in _loaded:
+        if name in _errors:
+            raise ImportError(f"backend {name!r} is not available: {_errors[name]}")
+        try:
+            _loaded[name] = _LOADERS[name]()
+        except ImportError as exc:
+            _errors[name] = str(exc)
+            raise ImportError(f"backend {name!r} is not available: {exc}") from exc
+    return _loaded[name]
+
+
+def available_backends() -> list[str]:
+    """The registered backends that can run here (imports each once)."""
+    out = []
+    for name in registered_backends():
+        try:
+            _load(name)
+        except ImportError:
+            continue
+        out.append(name)
+    return out
+
+
+def _default_name() -> str:
+    if not _default:
+        name = "numpy"
+        if os.environ.get(NO_NUMBA_ENV, "") in ("", "0"):
+            try:
+                _load("numba")
+            except ImportError:
+                pass
+            else:
+                name = "numba"
+        _default.append(name)
+    return _default[0]
+
+
+def set_default(name: str | None) -> None:
+    """The process default outside any :func:`backend` block; ``None`` decides afresh (numba
+    if importable and ``DELTACOMP_NO_NUMBA`` is unset). Raises ImportError for a backend that
+    cannot run here."""
+    _default.clear()
+    if name is not None:
+        _load(name)
+        _default.append(name)
+
+
+def select(name: str) -> None:
+    """Select ``name`` for the rest of the current context (thread or task) without a block;
+    for code that runs inside its own context, as each CLI command does
+    (``contextvars.copy_context().run``). Elsewhere prefer ``with backend(name):``."""
+    _load(name)
+    _scoped.set(name)
+
+
+def _current() -> str:
+    return _scoped.get() or _default_name()
+
+
+class _Scope:
+    """What ``backend(name)`` returns: a context manager selecting ``name`` for its block (and
+    a string-like object naming it, so ``backend("numba") == "numba"``)."""
+
+    def __init__(self, name: str, n_threads: int | None):
+        _load(name)  # fail early, before the block
+        if n_threads is not None and (int(n_threads) != n_threads or n_threads < 1):
+            raise ValueError(f"threads: expected a whole number >= 1, got {n_threads!r}")
+        self.name = name
+        self.threads = None if n_threads is None else int(n_threads)
+        self._tokens: list[tuple[contextvars.Token, contextvars.Token]] = []
+
+    def __enter__(self) -> "_Scope":
+        self._tokens.append((_scoped.set(self.name), _scoped_threads.set(self.threads)))
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        t_name, t_threads = self._tokens.pop()
+        _scoped_threads.reset(t_threads)
+        _scoped.reset(t_name)
+
+    def __eq__(self, other: object) -> bool:
+        return self.name == other if isinstance(other, str) else NotImplemented
+
+    def __hash__(self) -> int:
+        return hash(self.name)
+
+    def __str__(self) -> str:
+        return self.name
+
+    def __repr__(self) -> str:
+        return f"backend({self.name!r}" + (f", threads={self.threads})" if self.threads else ")")
+
+
+def backend(name: str | None = None, *, threads: int | None = None):
+    """The backend in effect (``backend()`` -> ``'numba'`` or ``'numpy'``), or, with a name, a
+    context manager that selects it for a block: ``with backend("numpy"): ...``.
+
+    ``threads`` (with a name) sets the batched kernels' thread count inside the block.
+    ``None`` as the name inside a block means "the process default" for that block.
+
+    Raises
+    ------
+    ValueError
+        Unknown name.
+    ImportError
+        The backend cannot run here (e.g. numba not importable).
+    """
+    if name is None and threads is None:
+        return _current()
+    return _Scope(_default_name() if name is None else name, threads)
+
+
+def kernels() -> ModuleType | None:
+    """The kernels module of the backend in effect, or None on the NumPy reference path: the
+    one accessor every computation uses."""
+    return _load(_current())
+
+
+def threads() -> int | None:
+    """The thread count of the enclosing ``backend(..., threads=N)`` block, else None (the
+    kernels' own default: ``NUMBA_NUM_THREADS`` or all cores)."""
+    return _scoped_threads.get()
+
+
+@dataclass(frozen=True)
+class BackendState:
+    """The backend selection of a context, to carry to another thread or process (a Dask
+    worker): ``with state.apply(): ...`` there."""
+
+    name: str
+    threads: int | None = None
+
+    def apply(self) -> _Scope:
+        return _Scope(self.name, self.threads)
+
+
+def current_state() -> BackendState:
+    """The selection in effect here, picklable (for Dask workers)."""
+    return BackendState(_current(), threads())
+
+
+def carry(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` bound to a copy of the calling context, for ``executor.submit(carry(fn), ...)``:
+    a thread pool runs tasks in the pool thread's own context, where a ``backend`` block of the
+    submitting thread would not apply."""
+    ctx = contextvars.copy_context()
+
+    def run(*args: Any, **kwargs: Any) -> Any:
+        return ctx.copy().run(fn, *args, **kwargs)
+
+    return run

@@ -1,0 +1,110 @@
+"""The backend registry and its scoped, thread-safe selection (deltacomp.backends)."""
+
+from __future__ import annotations
+
+import pickle
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+import deltacomp as dc
+from deltacomp import backends
+
+
+def test_scoped_selection_nests_and_restores():
+    outer = dc.backend()
+    assert outer in backends.registered_backends()
+    with dc.backend("numpy"):
+        assert dc.backend() == "numpy" and backends.kernels() is None
+        with pytest.raises(RuntimeError):
+            with dc.backend(outer):
+                assert dc.backend() == outer
+                raise RuntimeError("restored even on error")
+        assert dc.backend() == "numpy"
+    assert dc.backend() == outer
+
+
+def test_a_block_in_one_thread_does_not_change_another():
+    seen = {}
+    inside, release = threading.Event(), threading.Event()
+
+    def worker():
+        with dc.backend("numpy"):
+            inside.set()
+            release.wait(5)
+            seen["worker"] = dc.backend()
+
+    t = threading.Thread(target=worker)
+    t.start()
+    inside.wait(5)
+    seen["main"] = dc.backend()  # while the worker is inside its block
+    release.set()
+    t.join()
+    assert seen["worker"] == "numpy" and seen["main"] == backends._default_name()
+
+
+def test_carry_takes_the_selection_into_a_thread_pool():
+    with dc.backend("numpy"), ThreadPoolExecutor(2) as ex:
+        plain = ex.submit(dc.backend).result()
+        carried = [f.result() for f in [ex.submit(backends.carry(dc.backend)) for _ in range(4)]]
+    assert carried == ["numpy"] * 4
+    assert plain == backends._default_name()  # a pool thread has its own context
+
+
+def test_state_pickles_for_dask_workers():
+    with dc.backend("numpy", threads=1):
+        state = backends.current_state()
+    back = pickle.loads(pickle.dumps(state))
+    assert back == backends.BackendState("numpy", 1)
+    with back.apply():
+        assert dc.backend() == "numpy" and backends.threads() == 1
+    assert backends.threads() is None
+
+
+@pytest.mark.parametrize("bad", ["fortran", "", 3])
+def test_unknown_backend_is_named(bad):
+    with pytest.raises(ValueError, match="backend"):
+        with dc.backend(bad):
+            pass
+
+
+@pytest.mark.parametrize("n", [0, -1, 1.5])
+def test_bad_thread_count(n):
+    with pytest.raises(ValueError, match="threads"):
+        dc.backend("numpy", threads=n)
+
+
+def test_unavailable_backend_raises_import_error():
+    def broken():
+        raise ImportError("no such accelerator")
+
+    backends.register_backend("broken-test", broken)
+    try:
+        assert "broken-test" in backends.registered_backends()
+        assert "broken-test" not in dc.available_backends()
+        with pytest.raises(ImportError, match="no such accelerator"):
+            dc.backend("broken-test")
+    finally:
+        backends._LOADERS.pop("broken-test")
+        backends._errors.pop("broken-test", None)
+
+
+def test_threads_scope_gives_the_same_bits():
+    if "numba" not in dc.available_backends():
+        pytest.skip("numba is not available here")
+    robot = dc.DeltaRobot.paper_table2()
+    P = np.random.default_rng(0).uniform([-100, -540, -100], [100, -460, 100], (50_000, 3))
+    with dc.backend("numba", threads=1):
+        one = robot.inverse(P)
+    with dc.backend("numba", threads=2):
+        two = robot.inverse(P)
+    assert np.array_equal(one, two)
+
+
+def test_every_backend_inverts_the_paper_point(each_backend):
+    """The per-backend fixture: runs once per registered backend, skipped where unavailable."""
+    theta = dc.DeltaRobot.paper().inverse([0.0, -500.0, 0.0])
+    assert dc.backend() == each_backend
+    assert np.allclose(np.degrees(theta), 40.54160187350452, atol=1e-12)
