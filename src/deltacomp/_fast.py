@@ -62,12 +62,21 @@ __all__ = [
 ]
 
 from . import backends as _backends
-from .kinematics import FORWARD_ROUNDING, FORWARD_RTOL, NPAR  # table: cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
+from .kinematics import FORWARD_ROUNDING, FORWARD_RTOL, NPAR
+from .parameters import N_PARAMS, QUANTITIES, REGISTRY  # table: cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
 
 _EPS = float(np.finfo(np.float64).eps)
 _SQRT3 = math.sqrt(3.0)
 
 BLOCK = 1024  # records per work unit of the drivers
+# The parameter-vector layout of the registry, as constant arrays the kernels compile in: for
+# each column of K, the effective quantity (index into parameters.QUANTITIES) it acts through
+# and its chain (0-2), or -1 for a robot-wide source (all three loops move).
+_COL_Q = np.array([QUANTITIES.index(q) for q, _ in REGISTRY.column_quantities()], dtype=np.int64)
+_COL_CHAIN = np.array([i if REGISTRY[n].per_chain else -1
+                       for n in REGISTRY.names for i in range(REGISTRY[n].size)], dtype=np.int64)
+_NQ = len(QUANTITIES)
+_KREC = 3 * N_PARAMS  # one K record: 3 rows of N_PARAMS columns
 #: Packed per-chain reason codes (3 bits each: ``c1 + 8 c2 + 64 c3``) of inverse_point and
 #: model_error, the flag model_error adds at a parallel singularity, and the packed codes of a
 #: pose in the other assembly mode (reason 4 on every chain).
@@ -800,8 +809,9 @@ def forward_point(t1, t2, t3, Q, out):
 # ---------------------------------------------------------------------------- error models
 @njit(**_OPTS)
 def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
-    """Closed-loop ``dT/de`` at the pose (T, theta) into ``K[ko : ko + 75]`` (row-major 3 x 25,
-    columns as ``parameter_names()``); returns the singularity flag of ``_check_singular``.
+    """Closed-loop ``dT/de`` at the pose (T, theta) into ``K[ko : ko + 3 N_PARAMS]`` (row-major
+    3 x N_PARAMS, columns as ``parameter_names()``); returns the singularity flag of
+    ``_check_singular``.
     Formulas of :func:`deltacomp.error_models.constraint_partials`."""
     # rows of J_P = 2 u_i (m) and the per-chain partials g_s,i (g); scratch m, inv (3, 3), g (9, 3)
     scale = 8.0
@@ -829,17 +839,14 @@ def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
         scale *= math.sqrt(ux * ux + uy * uy + uz * uz)
         radial = ux * ca - uz * sa
         dxl = -a * st
-        g_arm = -2.0 * (radial * ct - uy * st)
-        g_c = -2.0 * c
-        g[0, i] = -2.0 * radial
-        g[1, i] = 2.0 * radial
-        g[2, i] = g_arm
-        g[3, i] = g_c
-        g[4, i] = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))
-        g[5, i] = -2.0 * ((ux * (dxl * ca) + uy * (-a * ct)) + uz * (-dxl * sa))
-        g[6, i] = g_arm
-        g[7, i] = g_c
-        g[8, i] = 2.0 * uy
+        # df_i / d(quantity), rows in the order of parameters.QUANTITIES
+        g[0, i] = -2.0 * radial  # r1
+        g[1, i] = 2.0 * radial  # r2
+        g[2, i] = -2.0 * (radial * ct - uy * st)  # a
+        g[3, i] = -2.0 * c  # c
+        g[4, i] = -2.0 * (ux * (-xl * sa) + uz * (-xl * ca))  # alpha
+        g[5, i] = -2.0 * ((ux * (dxl * ca) + uy * (-a * ct)) + uz * (-dxl * sa))  # dtheta
+        g[6, i] = 2.0 * uy  # D
     a_, b_, c_ = m[0, 0], m[0, 1], m[0, 2]
     d_, e_, f_ = m[1, 0], m[1, 1], m[1, 2]
     g_, h_, i_ = m[2, 0], m[2, 1], m[2, 2]
@@ -858,11 +865,14 @@ def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
     inv[2, 1] = (b_ * g_ - a_ * h_) / det
     inv[2, 2] = (a_ * e_ - b_ * d_) / det
     for q in range(3):
-        row = ko + 25 * q
-        for s in range(8):
-            for i in range(3):
-                K[row + 3 * s + i] = -(inv[q, i] * g[s, i])
-        K[row + 24] = -((inv[q, 0] * g[8, 0] + inv[q, 1] * g[8, 1]) + inv[q, 2] * g[8, 2])
+        row = ko + N_PARAMS * q
+        for col in range(N_PARAMS):  # each source through its quantity (the registry)
+            k = _COL_Q[col]
+            i = _COL_CHAIN[col]
+            if i >= 0:
+                K[row + col] = -(inv[q, i] * g[k, i])
+            else:
+                K[row + col] = -((inv[q, 0] * g[k, 0] + inv[q, 1] * g[k, 1]) + inv[q, 2] * g[k, 2])
     return not (abs(det) > 1e-10 * scale)
 
 
@@ -871,13 +881,13 @@ def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
     ia, b0, nrec = _block_range(blk, nb, B)
     m = np.empty((3, 3))
     inv = np.empty((3, 3))
-    g = np.empty((9, 3))
+    g = np.empty((_NQ, 3))
     for ib in range(b0, b0 + nrec):
         to = ia * tA + ib * tB
         ho = ia * hA + ib * hB
         o = ia * B + ib
         bad[o] = _jac_point(T[to], T[to + 1], T[to + 2], H[ho], H[ho + 1], H[ho + 2],
-                            Q, ia * qA + ib * qB, K, 75 * o, m, g, inv)
+                            Q, ia * qA + ib * qB, K, _KREC * o, m, g, inv)
 
 
 @njit(**_OPTS)
@@ -887,15 +897,15 @@ def _jac_run(blk0, blk1, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
 
 
 def parameter_jacobian(points, theta, table):
-    """Batched closed-loop ``dT/de``: returns K (out + (3, 25)) and the singular mask (out)."""
+    """Batched closed-loop ``dT/de``: returns K (out + (3, N_PARAMS)) and the singular mask (out)."""
     out, A, B, st, (T, H, Q) = _prepare([(points, 1), (theta, 1), (table, 2)])
     n = A * B
-    K = np.empty(n * 75)
+    K = np.empty(n * _KREC)
     bad = np.empty(n, dtype=np.bool_)
     if n:
         _run(_jac_run, n, A, B, (T, st[0][0], st[0][1], H, st[1][0], st[1][1], Q, st[2][0],
                                  st[2][1], B, K, bad))
-    return K.reshape(out + (3, 25)), bad.reshape(out)
+    return K.reshape(out + (3, N_PARAMS)), bad.reshape(out)
 
 
 @njit(inline="always", **_OPTS)
@@ -960,13 +970,15 @@ def _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
     fl = np.zeros(BLOCK, dtype=np.int64)
     _gather3(P, ia * pA + b0 * pB, pB, m, buf, 0)
     X, Y, Z = buf[0], buf[1], buf[2]
-    e_dd = e[24]
+    e_dd = e[18]  # e: the effective quantities' errors (r1, r2, a, c, alpha, dtheta x 3, D)
     for k in range(3):
         ko = qo + k * NPAR
         ca, sa, kr, a, c = Q[ko], Q[ko + 1], Q[ko + 2], Q[ko + 3], Q[ko + 4]
         dth, D, aa, cc = Q[ko + 5], Q[ko + 6], Q[ko + 7], Q[ko + 8]
         e1, e2, e3, e4 = e[k], e[3 + k], e[6 + k], e[9 + k]
-        e5, e6, e7, e8 = e[12 + k], e[15 + k], e[18 + k], e[21 + k]
+        # the quantities' errors carry every source (da + Re in a, dc + rho in c): the
+        # clearance slots of _model_chain stay 0
+        e5, e6, e7, e8 = e[12 + k], e[15 + k], 0.0, 0.0
         V0, V1, V2 = buf[3 + 5 * k], buf[4 + 5 * k], buf[5 + 5 * k]
         V3, V4 = buf[6 + 5 * k], buf[7 + 5 * k]
         UX, UY, UZ = buf[18 + 3 * k], buf[19 + 3 * k], buf[20 + 3 * k]
@@ -1015,9 +1027,23 @@ def _model_run(blk0, blk1, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags):
         _model_block(blk, nb, P, pA, pB, Q, qA, qB, B, e, model, out, flags)
 
 
+def quantity_errors(errors) -> np.ndarray:
+    """The parameter vector ``errors (N_PARAMS,)`` as the errors of the effective quantities
+    the kernels use, ``(19,)``: ``r1, r2, a, c, alpha, dtheta`` for chains 1-3 each, then ``D``
+    (each source added to its quantity, in the registry's order, as ``DeltaRobot.chains``)."""
+    v = np.asarray(errors, dtype=np.float64)
+    if v.shape != (N_PARAMS,):
+        raise ValueError(f"errors: expected shape ({N_PARAMS},), got {v.shape}")
+    e = np.zeros(19)
+    for col, (qk, i) in enumerate(REGISTRY.column_quantities()):
+        k = QUANTITIES.index(qk)
+        e[18 if qk == "D" else 3 * k + i] += v[col]
+    return e
+
+
 def model_error(points, table, errors, model):
     """``dP`` of the ``'linear'`` or ``'paper'`` model at ``points`` for the nominal ``table``
-    and the 25 ``errors``: returns dP (out + (3,)) and flags (out, int: the nominal inverse's
+    and the ``errors`` (the registry's vector, N_PARAMS): returns dP (out + (3,)) and flags (out, int: the nominal inverse's
     reason codes packed as ``c1 + 8 c2 + 64 c3`` (:data:`CHAIN_CODES_MASK`), plus
     :data:`SINGULAR_FLAG` if parallel-singular); dP is NaN where the point is unreachable."""
     if np.shape(table) != (3, NPAR):
@@ -1026,7 +1052,7 @@ def model_error(points, table, errors, model):
     n = A * B
     dP = np.empty(n * 3)
     flags = np.empty(n, dtype=np.int64)
-    e = np.ascontiguousarray(errors, dtype=np.float64)
+    e = quantity_errors(errors)
     if n:
         _run(_model_run, n, A, B, (P, st[0][0], st[0][1], Q, st[1][0], st[1][1], B, e,
                                    {"linear": 0, "paper": 1}[model], dP, flags))
@@ -1370,11 +1396,11 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
 @njit(**_OPTS)
 def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
     """Eqs. (7), (9), (10), (12) per chain at the nominal pose (theta, theta2, theta3) into
-    ``K (..., 3, 25)``: the same entries as ``error_models._paper_coefficients``."""
+    ``K (..., 3, N_PARAMS)``: the same entries as ``error_models._paper_coefficients``."""
     ia, b0, nrec = _block_range(blk, nb, B)
     for ib in range(b0, b0 + nrec):
         o = ia * B + ib
-        ko = 75 * o
+        ko = _KREC * o
         for i in range(3):
             q = ia * qA + ib * qB + i * NPAR
             ca = Q[q]
@@ -1385,25 +1411,26 @@ def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
             s1, c1 = sincos(T1[ia * aA + ib * aB + i])
             s2, c2 = sincos(T2[ia * bA + ib * bB + i])
             s3, c3 = sincos(T3[ia * cA + ib * cB + i])
+            # the published derivative of each per-chain quantity (QUANTITIES order)
             cols = (
-                (ca, 0.0, -sa),  # dr1
-                (-ca, 0.0, sa),  # dr2
-                (c1 * ca, -s1, -c1 * sa),  # da
-                (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),  # dc
+                (ca, 0.0, -sa),  # r1
+                (-ca, 0.0, sa),  # r2
+                (c1 * ca, -s1, -c1 * sa),  # a
+                (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),  # c
                 (kr * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca, 0.0,
-                 kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa),  # dalpha
+                 kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa),  # alpha
                 (-a * s1 * ca, -a * c1, a * s1 * sa),  # dtheta
             )
-            for s in range(6):
-                col = cols[s]
-                for r in range(3):
-                    K[ko + 25 * r + 3 * s + i] = col[r]
-            for r in range(3):  # Re acts as da (eq. 9), rho as dc (eq. 12)
-                K[ko + 25 * r + 18 + i] = K[ko + 25 * r + 6 + i]
-                K[ko + 25 * r + 21 + i] = K[ko + 25 * r + 9 + i]
-        K[ko + 24] = 0.0
-        K[ko + 49] = -1.0
-        K[ko + 74] = 0.0
+            for col in range(N_PARAMS):  # each per-chain source through its quantity
+                if _COL_CHAIN[col] == i:
+                    cq = cols[_COL_Q[col]]
+                    for r in range(3):
+                        K[ko + N_PARAMS * r + col] = cq[r]
+        for col in range(N_PARAMS):  # the tool offset moves the tool along -y (eq. 7)
+            if _COL_CHAIN[col] < 0:
+                K[ko + col] = 0.0
+                K[ko + N_PARAMS + col] = -1.0
+                K[ko + 2 * N_PARAMS + col] = 0.0
 
 
 @njit(**_OPTS)
@@ -1413,12 +1440,12 @@ def _paper_run(blk0, blk1, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B,
 
 
 def paper_coefficients(theta, theta2, theta3, table):
-    """The paper's transfer coefficients ``(..., 3, 25)`` at the nominal inverse solution
+    """The paper's transfer coefficients ``(..., 3, N_PARAMS)`` at the nominal inverse solution
     (``theta``, passive ``theta2``, ``theta3``, each (..., 3) rad) of the nominal ``table``."""
     out, A, B, st, (T1, T2, T3, Q) = _prepare([(theta, 1), (theta2, 1), (theta3, 1), (table, 2)])
     n = A * B
-    K = np.empty(n * 75)
+    K = np.empty(n * _KREC)
     if n:
         _run(_paper_run, n, A, B, (T1, st[0][0], st[0][1], T2, st[1][0], st[1][1], T3, st[2][0],
                                    st[2][1], Q, st[3][0], st[3][1], B, K))
-    return K.reshape(out + (3, 25))
+    return K.reshape(out + (3, N_PARAMS))

@@ -17,7 +17,7 @@ Three models, chosen by name (:data:`MODELS`):
 ``exact``
     ``actual.forward(nominal.inverse(P)) - P``: no linearisation.
 
-The transfer coefficients ``Kq_s`` (eq. 13) are the columns of the ``(..., 3, 25)`` matrices
+The transfer coefficients ``Kq_s`` (eq. 13) are the columns of the ``(..., 3, N_PARAMS)`` matrices
 returned by :func:`transfer_coefficients`; their column order is :func:`parameter_names`
 (``dr1_1, dr1_2, dr1_3, dr2_1, ..., rho_3, dd``), the order of
 :meth:`ErrorParams.as_vector <deltacomp.geometry.ErrorParams.as_vector>`.
@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .exceptions import DeltaCompError, SingularPoseError
-from .geometry import PER_CHAIN_SOURCES, SOURCE_UNITS, ChainArrays, DeltaRobot, ErrorParams
+from .geometry import ChainArrays, DeltaRobot, ErrorParams
+from .parameters import N_PARAMS, REGISTRY
 from .kinematics import as_batch3, elbow_tangents, loop_vectors, solve_forward, solve_inverse
 from .backends import kernels
 from .kinematics import param_table
@@ -53,13 +54,13 @@ LINEAR_MODELS: tuple[str, ...] = ("paper", "linear")
 
 
 def parameter_names() -> list[str]:
-    """Names of the 25 error parameters in column order, e.g. ``'dtheta_2'``, ``'dd'``."""
+    """Names of the error parameters in column order, e.g. ``'dtheta_2'``, ``'dd'``."""
     return ErrorParams.vector_names()
 
 
 def parameter_units() -> list[str]:
     """``'mm'`` or ``'rad'`` for each of :func:`parameter_names`."""
-    return [SOURCE_UNITS[n] for n in PER_CHAIN_SOURCES for _ in range(3)] + [SOURCE_UNITS["dd"]]
+    return REGISTRY.vector_units()
 
 
 def check_model(model: str, valid: tuple[str, ...] = MODELS) -> str:
@@ -110,26 +111,24 @@ def constraint_partials(
     ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
     radial = ux * ca - uz * sa  # u . (cos a, 0, -sin a)
     xl = chains.r1 - chains.r2 + chains.a * np.cos(th)
-    g_arm = -2.0 * (radial * np.cos(th) - uy * np.sin(th))  # -2 u . dS/da
-    g_c = -2.0 * np.broadcast_to(chains.c, radial.shape)
-    g = {
-        "dr1": -2.0 * radial,
-        "dr2": 2.0 * radial,
-        "da": g_arm,
-        "dc": g_c,
-        "dalpha": -2.0 * (ux * (-xl * sa) + uz * (-xl * ca)),
+    # df_i / d(quantity) of every effective quantity (parameters.QUANTITIES) ...
+    gq = {
+        "r1": -2.0 * radial,
+        "r2": 2.0 * radial,
+        "a": -2.0 * (radial * np.cos(th) - uy * np.sin(th)),  # -2 u . dS/da
+        "c": -2.0 * np.broadcast_to(chains.c, radial.shape),
+        "alpha": -2.0 * (ux * (-xl * sa) + uz * (-xl * ca)),
         "dtheta": -2.0 * np.einsum("...ik,...ik->...i", u, t),
-        "Re": g_arm,
-        "rho": g_c,
-        "dd": 2.0 * uy,
+        "D": 2.0 * uy,
     }
-    return u, g
+    # ... and each source acts through its quantity (the registry)
+    return u, {src.name: gq[src.quantity] for src in REGISTRY}
 
 
 def parameter_jacobian(
     points: ArrayLike, theta: ArrayLike, chains: ChainArrays, *, check: bool = True
 ) -> NDArray[np.float64]:
-    """``dT / de`` of the closed loop at the pose ``(points, theta)``: shape ``(..., 3, 25)``.
+    """``dT / de`` of the closed loop at the pose ``(points, theta)``: shape ``(..., 3, N_PARAMS)``.
 
     Columns follow :func:`parameter_names`. ``points`` must be the tool position that
     ``theta`` reaches on the robot ``chains`` (the derivative is taken there).
@@ -150,9 +149,10 @@ def parameter_jacobian(
     if check:
         _check_singular(u, det)
     with np.errstate(invalid="ignore"):
-        cols = [-(Jinv * g[s][..., None, :]) for s in PER_CHAIN_SOURCES]  # (..., 3, 3 chains)
-        dd = -np.einsum("...ij,...j->...i", Jinv, g["dd"])[..., None]
-    return np.concatenate(cols + [dd], axis=-1)
+        # a per-chain source: one column per chain; a robot-wide one moves all three loops
+        cols = [-(Jinv * g[s.name][..., None, :]) if s.per_chain
+                else -np.einsum("...ij,...j->...i", Jinv, g[s.name])[..., None] for s in REGISTRY]
+    return np.concatenate(cols, axis=-1)
 
 
 def _check_singular(
@@ -187,23 +187,23 @@ def _paper_coefficients(
     c3, s3 = np.cos(th3), np.sin(th3)
     zero = np.zeros_like(t1)
     one = np.ones_like(t1)
+    # the published derivative of each effective quantity (eqs. 7-12; eq. (9) takes R_e as a
+    # driving-arm and eq. (12) rho as a driven-arm length change, which is their quantity)
     K = {
-        "dr1": (ca * one, zero, -sa * one),
-        "dr2": (-ca * one, zero, sa * one),
-        "da": (c1 * ca, -s1, -c1 * sa),
-        "dc": (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),
-        "dalpha": (
+        "r1": (ca * one, zero, -sa * one),
+        "r2": (-ca * one, zero, sa * one),
+        "a": (c1 * ca, -s1, -c1 * sa),
+        "c": (c2 * c3 * ca - s3 * sa, -s2 * c3, -(c2 * c3 * sa + s3 * ca)),
+        "alpha": (
             -r1 * sa + r2 * sa - a * c1 * sa - c * c2 * c3 * sa - c * s3 * ca,
             zero,
             -r1 * ca + r2 * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa,
         ),
         "dtheta": (-a * s1 * ca, -a * c1, a * s1 * sa),
     }
-    K["Re"] = K["da"]  # eq. (9): R_e is an equivalent driving-arm length change
-    K["rho"] = K["dc"]  # eq. (12): rho is an equivalent driven-arm length change
-    cols = [np.stack(K[s], axis=-2) for s in PER_CHAIN_SOURCES]  # each (..., 3 xyz, 3 chains)
-    dd = np.broadcast_to(np.array([0.0, -1.0, 0.0]), t1.shape[:-1] + (3,))[..., None]  # eq. (7)
-    return np.concatenate(cols + [dd], axis=-1)
+    D = np.broadcast_to(np.array([0.0, -1.0, 0.0]), t1.shape[:-1] + (3,))[..., None]  # eq. (7)
+    cols = [np.stack(K[s.quantity], axis=-2) if s.per_chain else D for s in REGISTRY]
+    return np.concatenate(cols, axis=-1)
 
 
 def _nominal_pose(robot: DeltaRobot, points: ArrayLike, unreachable: str):
@@ -218,7 +218,7 @@ def _nominal_pose(robot: DeltaRobot, points: ArrayLike, unreachable: str):
 def transfer_coefficients(
     robot: DeltaRobot, points: ArrayLike, model: str = "linear", *, unreachable: str = "raise"
 ) -> NDArray[np.float64]:
-    """Error transfer coefficients ``K`` (eq. 13) at ``points``: shape ``(..., 3, 25)``.
+    """Error transfer coefficients ``K`` (eq. 13) at ``points``: shape ``(..., 3, N_PARAMS)``.
 
     ``K[..., q, k]`` is ``dq / de_k`` for direction q in (x, y, z) and parameter k of
     :func:`parameter_names`, in mm/mm or mm/rad. Evaluated on the nominal robot at the nominal

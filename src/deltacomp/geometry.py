@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .exceptions import ParameterError, RobotFileError
+from .parameters import N_PARAMS, REGISTRY
 
 __all__ = [
     "ERROR_SOURCES",
@@ -46,22 +47,12 @@ __all__ = [
     "load_robot",
 ]
 
-#: Per-chain error sources, in the paper's order.
-PER_CHAIN_SOURCES: tuple[str, ...] = ("dr1", "dr2", "da", "dc", "dalpha", "dtheta", "Re", "rho")
+#: Per-chain error sources, in the paper's order (from :data:`deltacomp.parameters.REGISTRY`).
+PER_CHAIN_SOURCES: tuple[str, ...] = REGISTRY.per_chain_names
 #: All error sources (``dd`` is one value for the whole robot).
-ERROR_SOURCES: tuple[str, ...] = PER_CHAIN_SOURCES + ("dd",)
+ERROR_SOURCES: tuple[str, ...] = REGISTRY.names
 #: Unit of each source as a key suffix in files ("mm" or "rad").
-SOURCE_UNITS: dict[str, str] = {
-    "dr1": "mm",
-    "dr2": "mm",
-    "da": "mm",
-    "dc": "mm",
-    "dalpha": "rad",
-    "dtheta": "rad",
-    "Re": "mm",
-    "rho": "mm",
-    "dd": "mm",
-}
+SOURCE_UNITS: dict[str, str] = REGISTRY.units
 
 _GEOMETRY_KEYS = ("r1_mm", "r2_mm", "a_mm", "c_mm", "d_mm", "alpha_deg", "alpha_rad")
 _PAPER_GEOMETRY = dict(r1=200.0, r2=200.0, a=200.0, c=400.0, d=0.0)
@@ -161,21 +152,23 @@ class ErrorParams:
 
     @classmethod
     def from_vector(cls, vector: ArrayLike) -> "ErrorParams":
-        """Inverse of :meth:`as_vector`: 25 values, per-chain sources in order, then ``dd``."""
+        """Inverse of :meth:`as_vector`: :data:`~deltacomp.parameters.N_PARAMS` values in the
+        registry's order (per-chain sources, then ``dd``)."""
         v = np.asarray(vector, dtype=float)
-        if v.shape != (25,):
-            raise ParameterError(f"error vector: expected shape (25,), got {v.shape}")
-        kw = {name: v[3 * k : 3 * k + 3] for k, name in enumerate(PER_CHAIN_SOURCES)}
-        return cls(**kw, dd=float(v[24]))
+        if v.shape != (N_PARAMS,):
+            raise ParameterError(f"error vector: expected shape ({N_PARAMS},), got {v.shape}")
+        return cls(**{s.name: (v[REGISTRY.slice(s.name)] if s.per_chain
+                               else float(v[REGISTRY.slice(s.name)][0])) for s in REGISTRY})
 
     def as_vector(self) -> NDArray[np.float64]:
-        """All 25 values: ``dr1_1..3, dr2_1..3, ..., rho_1..3, dd`` (mm/rad)."""
-        return np.array([x for n in PER_CHAIN_SOURCES for x in getattr(self, n)] + [self.dd])
+        """All values in the registry's order: ``dr1_1..3, dr2_1..3, ..., rho_1..3, dd`` (mm/rad)."""
+        return np.array([x for s in REGISTRY
+                         for x in (getattr(self, s.name) if s.per_chain else (getattr(self, s.name),))])
 
     @staticmethod
     def vector_names() -> list[str]:
         """Names of the entries of :meth:`as_vector`, e.g. ``'da_2'`` and ``'dd'``."""
-        return [f"{n}_{i}" for n in PER_CHAIN_SOURCES for i in (1, 2, 3)] + ["dd"]
+        return REGISTRY.vector_names()
 
     def is_zero(self) -> bool:
         return not np.any(self.as_vector())
@@ -290,17 +283,14 @@ class DeltaRobot:
         return self._chains_nominal if nominal else self._chains_actual
 
     def _make_chains(self, nominal: bool) -> ChainArrays:
-        e = ErrorParams() if nominal else self.errors
-        f = lambda t: np.asarray(t, dtype=float)  # noqa: E731
-        ch = ChainArrays(
-            r1=self.r1 + f(e.dr1),
-            r2=self.r2 + f(e.dr2),
-            a=self.a + f(e.da) + f(e.Re),
-            c=self.c + f(e.dc) + f(e.rho),
-            alpha=f(self.alpha) + f(e.dalpha),
-            dtheta=f(e.dtheta),
-            D=np.array([self.d + e.dd]),
-        )
+        # each source adds to its quantity (the registry): r1 + dr1, a + da + Re, D = d + dd, ...
+        q = {"r1": np.full(3, self.r1), "r2": np.full(3, self.r2), "a": np.full(3, self.a),
+             "c": np.full(3, self.c), "alpha": np.asarray(self.alpha, dtype=float),
+             "dtheta": np.zeros(3), "D": np.array([self.d])}
+        if not nominal:
+            for src in REGISTRY:
+                q[src.quantity] = q[src.quantity] + np.asarray(getattr(self.errors, src.name), dtype=float)
+        ch = ChainArrays(**q)
         for arr in ch:
             arr.flags.writeable = False
         return ch

@@ -10,6 +10,7 @@ from numpy.typing import ArrayLike
 
 from .geometry import DeltaRobot
 from .kinematics import elbow_centres
+from .parameters import N_PARAMS
 
 __all__ = ["plot_frame", "save_figure", "plot_transfer_coefficients", "plot_total_error",
            "plot_driving_angles", "plot_displacement", "plot_trajectory_3d", "plot_calibration"]
@@ -116,7 +117,7 @@ def plot_transfer_coefficients(t: ArrayLike, coefficients: dict, source: str, *,
     ----------
     t : array_like, (n,), s
         Sample times.
-    coefficients : dict of str to array_like (n, 3, 25)
+    coefficients : dict of str to array_like (n, 3, N_PARAMS)
         Model name -> :func:`~deltacomp.error_models.transfer_coefficients` along the path.
     source : str
         A per-chain source name of :data:`~deltacomp.geometry.PER_CHAIN_SOURCES`, e.g. ``'da'``
@@ -142,9 +143,9 @@ def plot_transfer_coefficients(t: ArrayLike, coefficients: dict, source: str, *,
     fig, axes = _three_panels(fig)
     for m, (model, K) in enumerate(coefficients.items()):
         K = np.asarray(K, dtype=float)
-        if K.shape != t.shape + (3, 25):
+        if K.shape != t.shape + (3, N_PARAMS):
             raise DeltaCompError(
-                f"coefficients[{model!r}]: expected shape {t.shape + (3, 25)}, got {K.shape}"
+                f"coefficients[{model!r}]: expected shape {t.shape + (3, N_PARAMS)}, got {K.shape}"
             )
         for q, ax in enumerate(axes):
             for i in range(3):

@@ -35,6 +35,7 @@ from .error_models import (
 from .exceptions import DeltaCompError, ParameterError
 from .geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot, ErrorParams
 from .kinematics import as_batch3, loop_vectors
+from .parameters import N_PARAMS, REGISTRY
 
 __all__ = [
     "EXACT_METHODS",
@@ -60,19 +61,16 @@ def check_source(source: str, valid: tuple[str, ...] = ERROR_SOURCES) -> str:
 
 
 def source_columns(source: str) -> slice:
-    """Columns of the 25-vector (and of transfer coefficients) that belong to ``source``:
-    three (chains 1-3) for a per-chain source, one for ``dd``."""
+    """Columns of the parameter vector (and of transfer coefficients) that belong to ``source``
+    (the registry's slice): three (chains 1-3) for a per-chain source, one for ``dd``."""
     check_source(source)
-    if source == "dd":
-        return slice(24, 25)
-    k = PER_CHAIN_SOURCES.index(source)
-    return slice(3 * k, 3 * k + 3)
+    return REGISTRY.slice(source)
 
 
 def _only(errors: ErrorParams, source: str, keep: bool) -> ErrorParams:
     """``errors`` with only ``source`` kept (``keep``) or with ``source`` removed."""
     v = errors.as_vector()
-    mask = np.zeros(25, dtype=bool)
+    mask = np.zeros(N_PARAMS, dtype=bool)
     mask[source_columns(source)] = True
     return ErrorParams.from_vector(np.where(mask == keep, v, 0.0))
 
@@ -442,7 +440,7 @@ def clearance_worst_case(
     ball_B = sig[..., None] * rho[:, None] * uhat
     ball_C = -ball_B if spherical_ends == 2 else np.zeros_like(ball_B)
 
-    equiv = np.zeros(25)
+    equiv = np.zeros(N_PARAMS)
     equiv[source_columns("Re")] = Re
     equiv[source_columns("rho")] = rho
     paper_eq = transfer_coefficients(robot, p, "paper", unreachable="nan") @ equiv

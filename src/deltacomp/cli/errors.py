@@ -25,6 +25,7 @@ from ..error_models import (
 )
 from ..exceptions import DeltaCompError, SingularPoseError
 from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot
+from ..parameters import REGISTRY
 from ..io import CsvTable, columns_from_arrays, write_csv
 from ..sensitivity import EXACT_METHODS, check_source, clearance_worst_case, rank_sources
 from ._common import (
@@ -329,8 +330,8 @@ def run_sensitivity(args: argparse.Namespace) -> int:
     K = _coefficients(robot, pts, model, table, ok)
 
     # long format: for each row, each source, each chain (0 for dd)
-    pairs = [(s, 0, 24) if s == "dd" else (s, i + 1, 3 * PER_CHAIN_SOURCES.index(s) + i)
-             for s in sources for i in range(1 if s == "dd" else 3)]
+    pairs = [(s, i, REGISTRY.column(s, i)) if REGISTRY[s].per_chain else (s, 0, REGISTRY.column(s))
+             for s in sources for i in ((1, 2, 3) if REGISTRY[s].per_chain else (0,))]
     n, m = len(table), len(pairs)
     rows_idx = np.repeat(np.arange(n), m)
     cols_idx = np.tile([c for _, _, c in pairs], n)

@@ -1,0 +1,164 @@
+"""The error-parameter registry: every error source declared once.
+
+An :class:`ErrorSource` says what a source is called, its unit, whether it has one value per
+chain or one for the robot, which effective chain quantity of
+:class:`~deltacomp.geometry.ChainArrays` it changes (``r1, r2, a, c, alpha, dtheta`` per chain,
+``D`` for the robot), its key in robot and tolerance files, and its Table 2 value. Everything
+else is derived here: the order and length of the parameter vector (:data:`N_PARAMS`), each
+source's slice and each column's name and unit, the file keys. The effect of a source on the
+kinematics is its quantity: the actual robot's chain has ``quantity + value``, and the linear
+model's column of a source is the loop constraint's derivative with respect to that quantity.
+
+This module is at the bottom of the package (it imports nothing of deltacomp).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = [
+    "QUANTITIES",
+    "ErrorSource",
+    "ParameterRegistry",
+    "REGISTRY",
+    "N_PARAMS",
+]
+
+#: The effective quantities of a robot that error sources change (fields of ChainArrays);
+#: ``D`` (the tool offset ``d + dd``) is one for the robot, the others one per chain.
+QUANTITIES: tuple[str, ...] = ("r1", "r2", "a", "c", "alpha", "dtheta", "D")
+
+
+@dataclass(frozen=True)
+class ErrorSource:
+    """One error source.
+
+    Attributes
+    ----------
+    name : str
+        As in the paper (``'da'``, ``'Re'``, ...).
+    unit : {'mm', 'rad'}
+    per_chain : bool
+        Three values (chains 1-3) or one for the robot.
+    quantity : str
+        The effective quantity it adds to (one of :data:`QUANTITIES`).
+    description : str
+    table2 : float
+        The paper's Table 2 value (mm or rad), the default tolerance half-width.
+    """
+
+    name: str
+    unit: str
+    per_chain: bool
+    quantity: str
+    description: str
+    table2: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.unit not in ("mm", "rad"):
+            raise ValueError(f"source {self.name}: unit must be 'mm' or 'rad', got {self.unit!r}")
+        if self.quantity not in QUANTITIES:
+            raise ValueError(f"source {self.name}: quantity must be one of {QUANTITIES}, got "
+                             f"{self.quantity!r}")
+        if (self.quantity == "D") == self.per_chain:
+            raise ValueError(f"source {self.name}: D is one per robot, the others per chain")
+        want = "rad" if self.quantity in ("alpha", "dtheta") else "mm"
+        if self.unit != want:
+            raise ValueError(f"source {self.name}: {self.quantity} is in {want}, not {self.unit}")
+
+    @property
+    def key(self) -> str:
+        """Its key in robot and tolerance files, with the unit: ``'da_mm'``."""
+        return f"{self.name}_{self.unit}"
+
+    @property
+    def size(self) -> int:
+        return 3 if self.per_chain else 1
+
+
+class ParameterRegistry:
+    """An ordered set of :class:`ErrorSource` and the parameter-vector layout it implies:
+    per-chain sources first (three entries each, chains 1-3), then the robot-wide ones."""
+
+    def __init__(self, sources: tuple[ErrorSource, ...]):
+        names = [s.name for s in sources]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate source names in {names}")
+        per = [s for s in sources if s.per_chain]
+        one = [s for s in sources if not s.per_chain]
+        self.sources: tuple[ErrorSource, ...] = tuple(per + one)
+        self._by_name = {s.name: s for s in self.sources}
+        self._slices: dict[str, slice] = {}
+        k = 0
+        for s in self.sources:
+            self._slices[s.name] = slice(k, k + s.size)
+            k += s.size
+        self.n_params = k
+
+    # ---------------------------------------------------------------- names
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sources)
+
+    @property
+    def per_chain_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sources if s.per_chain)
+
+    @property
+    def robot_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sources if not s.per_chain)
+
+    @property
+    def units(self) -> dict[str, str]:
+        return {s.name: s.unit for s in self.sources}
+
+    def __getitem__(self, name: str) -> ErrorSource:
+        return self._by_name[name]
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._by_name
+
+    def __iter__(self):
+        return iter(self.sources)
+
+    # ---------------------------------------------------------------- layout
+    def slice(self, name: str) -> slice:
+        """The entries of source ``name`` in the parameter vector."""
+        return self._slices[name]
+
+    def column(self, name: str, chain: int | None = None) -> int:
+        """The vector index of source ``name`` for ``chain`` (1-3; None for a robot-wide one)."""
+        sl = self._slices[name]
+        if self._by_name[name].per_chain:
+            if chain not in (1, 2, 3):
+                raise ValueError(f"{name} is per chain: give chain 1, 2 or 3, got {chain!r}")
+            return sl.start + chain - 1
+        return sl.start
+
+    def vector_names(self) -> list[str]:
+        """``'dr1_1', ..., 'rho_3', 'dd'``."""
+        return [f"{s.name}_{i}" if s.per_chain else s.name
+                for s in self.sources for i in range(1, s.size + 1)]
+
+    def vector_units(self) -> list[str]:
+        return [s.unit for s in self.sources for _ in range(s.size)]
+
+    def column_quantities(self) -> list[tuple[str, int]]:
+        """For each vector entry, the quantity it adds to and its chain index (0-2; 0 for D)."""
+        return [(s.quantity, i) for s in self.sources for i in range(s.size)]
+
+
+#: The paper's nine sources (section 3, Table 2): eight per chain, then the tool offset.
+REGISTRY = ParameterRegistry((
+    ErrorSource("dr1", "mm", True, "r1", "fixed-platform radius error", 0.02),
+    ErrorSource("dr2", "mm", True, "r2", "moving-platform radius error", 0.02),
+    ErrorSource("da", "mm", True, "a", "driving-arm length error", 0.02),
+    ErrorSource("dc", "mm", True, "c", "driven-arm length error", 0.02),
+    ErrorSource("dalpha", "rad", True, "alpha", "chain angle error", 0.02),
+    ErrorSource("dtheta", "rad", True, "dtheta", "driving-angle error", 0.02),
+    ErrorSource("Re", "mm", True, "a", "revolute clearance, as a driving-arm length (eq. 9)", 0.02),
+    ErrorSource("rho", "mm", True, "c", "spherical clearance, as a driven-arm length (eq. 12)", 0.02),
+    ErrorSource("dd", "mm", False, "D", "tool-offset error", 0.0),
+))
+#: Length of the parameter vector (25 for the paper's sources).
+N_PARAMS: int = REGISTRY.n_params
