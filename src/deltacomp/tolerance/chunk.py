@@ -1,0 +1,246 @@
+"""One chunk of a Monte Carlo run, the unit of work of a thread or Dask worker: the job
+(:class:`_Job`, everything a chunk needs, picklable), the chunk (:class:`_Chunk`, whole sample
+blocks at a range of points), its computation (:func:`_run_chunk`: sampling, exact forward
+kinematics, the near-singular check, streamed statistics and the per-block Sobol bin sums) and
+its result (:class:`_ChunkResult`).
+
+Dask pickles ``_run_chunk``, ``_Job`` and ``_Chunk`` by reference: workers import them from
+this module.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry import ChainArrays, DeltaRobot
+from ..kinematics import amplification, loop_vectors, solve_forward
+from .sampling import BLOCK_SIZE, _block_uniforms, _sample_from_uniforms, sample_chains
+from .spec import InputGroup, Tolerances
+from .streaming import LogHistogram, block_moments
+
+__all__: list[str] = []
+
+#: Equal-probability bins per uniform of an input with 1, 2 or 3 uniforms (the Sobol estimator).
+_SOBOL_BINS_PER_DIM = {1: 64, 2: 16, 3: 8}
+
+
+@dataclass(frozen=True)
+class _Job:
+    """Everything a chunk needs (picklable, small)."""
+
+    robot: DeltaRobot
+    tol: Tolerances
+    points: NDArray[np.float64]
+    theta: NDArray[np.float64]
+    seed: int
+    n_samples: int
+    spec_mm: float | None
+    hist: LogHistogram
+    sobol_blocks: int
+    sobol_groups: tuple[InputGroup, ...]
+    sobol_points: NDArray[np.int64]  # indices of the points the shares are estimated on
+    max_amplification: float
+    amp_radius: NDArray[np.float64]  # (M,) mm, see _amplification_radius
+    nominal_chains: ChainArrays  # the nominal robot's, fields (3,) (D (1,))
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """Blocks ``first_block .. first_block + n_blocks - 1`` at points ``p0 .. p1 - 1``."""
+
+    first_block: int
+    n_blocks: int
+    p0: int
+    p1: int
+
+
+@dataclass
+class _ChunkResult:
+    chunk: _Chunk
+    robots: int
+    moments: list  # per block: (n, mean, m2), each (Q, 4)
+    sobol: list  # per Sobol block: [(counts (Bg, S), sums (Bg, S, 3)) per group], S Sobol points here
+    counts: NDArray[np.int64]  # (Q, 4, n_bins)
+    maxabs: NDArray[np.float64]  # (Q, 4)
+    n_failed: NDArray[np.int64]  # (Q,)
+    n_singular: NDArray[np.int64]  # (Q,)
+    within: NDArray[np.int64] | None  # (Q,)
+    inside_all: NDArray[np.bool_] | None  # (K,) robots within spec at every point of the chunk
+
+
+def _group_bins(u: NDArray[np.float64], dims: int) -> tuple[NDArray[np.int64], int]:
+    b = _SOBOL_BINS_PER_DIM[dims]
+    idx = np.zeros(u.shape[0], dtype=np.int64)
+    for d in range(dims):
+        idx = idx * b + np.minimum((u[:, d] * b).astype(np.int64), b - 1)
+    return idx, b**dims
+
+
+def _amplification_radius(points, theta, chains: ChainArrays, max_amplification: float):
+    """Per point, the radius ``R`` (mm) of the cheap test of the near-singular check.
+
+    With ``U0`` the nominal robot's unit arm directions at ``points (M, 3)`` (commanded angles
+    ``theta``) and ``U`` a sampled robot's at its reached point ``T``: every arm vector
+    ``u_i = T - S_i`` differs from the nominal ``u0_i = P - S0_i`` by at most
+    ``e = |T - P| + |S_i - S0_i| <= |dP| + b`` (:func:`_centre_shift_bound`), so (Dunkl-Williams
+    inequality, ``|u_i| >= |u0_i| - e``) each unit row by at most ``2 e / (2 n0 - e)``, ``n0 =
+    min_i |u0_i|``, and ``||U - U0||_2 <= ||U - U0||_F <= sqrt(3)`` times that. By Weyl's
+    inequality ``sigma_min(U) >= sigma_min(U0) - ||U - U0||_2``, and the amplification is
+    ``1 / sigma_min(U)``. So where ``|dP| + b <= R = 2 g n0 / (2 sqrt(3) + g)``, ``g =
+    sigma_min(U0) - 1 / max_amplification``, the robot-point is certainly not near singular;
+    only the others are evaluated (:func:`_amplification_exceeds`). ``R`` is shrunk by a
+    relative 1e-8 and 1e-9 mm so that rounding cannot let a near-singular pose pass. ``-inf``
+    where the nominal pose is itself near singular (``g <= 0``), ``+inf`` for
+    ``max_amplification = inf`` (nothing to check).
+    """
+    if math.isinf(max_amplification):
+        return np.full(len(points), np.inf)
+    sig0 = 1.0 / amplification(points, theta, chains).length  # sigma_min(U0)
+    u0 = loop_vectors(points, theta, chains)
+    n0 = np.sqrt(np.einsum("...ik,...ik->...i", u0, u0)).min(axis=-1)
+    with np.errstate(invalid="ignore"):
+        g = sig0 - (1.0 + 1e-8) / max_amplification
+        R = 2.0 * g * n0 / (2.0 * math.sqrt(3.0) + g)
+        R = R * (1.0 - 1e-8) - 1e-9
+    return np.where(np.isfinite(R) & (g > 0), R, -np.inf)
+
+
+def _centre_shift_bound(chains: ChainArrays, nominal: ChainArrays) -> NDArray[np.float64]:
+    """``b``, an upper bound (mm) on ``max_i |S_i - S0_i|`` over all commanded angles: how far
+    the sampled robots' sphere centres (:func:`~deltacomp.kinematics.elbow_centres`) are from
+    the nominal robot's, shape ``(K, 1)`` or ``(K, Q)`` as the fields of ``chains``.
+
+    ``S = R(alpha) (x_l, y_l)`` with ``x_l = r1 - r2 + a cos(th + dth)``, ``y_l = -a sin(th +
+    dth) - D`` and ``R(alpha)`` the rotation about Y, so ``|S - S0| <= |d(r1 - r2)| + |dD| +
+    |da| + a0 |d dth| + (|r1_0 - r2_0| + a0) |d alpha|`` (exact, not first-order:
+    ``|e^(i phi) - e^(i th)| <= |phi - th|``).
+    """
+    r12_0 = nominal.r1 - nominal.r2
+    b = np.abs(chains.r1 - chains.r2 - r12_0)
+    b = b + np.abs(chains.D - nominal.D)
+    b += np.abs(chains.a - nominal.a)
+    b += nominal.a * np.abs(chains.dtheta - nominal.dtheta)
+    b += (np.abs(r12_0) + nominal.a) * np.abs(chains.alpha - nominal.alpha)
+    return b.max(axis=-1)
+
+
+def _amplification_exceeds(points, theta, chains: ChainArrays,
+                           max_amplification: float) -> NDArray[np.bool_]:
+    """``amplification(points, theta, chains).length > max_amplification`` without the SVDs.
+
+    The amplification is ``1 / sigma_min(U)``, ``U`` the unit arm directions, and
+    ``sigma_min(U)^2`` the smallest eigenvalue of their Gram matrix ``G = U U^T`` (unit
+    diagonal, off-diagonal ``g01, g02, g12``). So the amplification exceeds ``X`` exactly when
+    ``H = G - I / X^2`` is not positive definite, i.e. (Sylvester) when one of its leading
+    minors ``m2 = s^2 - g01^2`` or ``m3 = s^3 - s (g01^2 + g02^2 + g12^2) + 2 g01 g02 g12``
+    (``s = 1 - 1 / X^2``) is negative. The minors are O(1) with rounding errors below 1e-14;
+    where one that decides is within 1e-12 of 0 (the amplification within about 1e-12 relative
+    of ``X``, where the rounding of the SVD matters), the decision is left to
+    :func:`~deltacomp.kinematics.amplification` itself, so the result is the same as its.
+    """
+    u = loop_vectors(points, theta, chains)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        un = u / np.linalg.norm(u, axis=-1, keepdims=True)  # as amplification() forms it
+    g01 = np.einsum("...k,...k->...", un[..., 0, :], un[..., 1, :])
+    g02 = np.einsum("...k,...k->...", un[..., 0, :], un[..., 2, :])
+    g12 = np.einsum("...k,...k->...", un[..., 1, :], un[..., 2, :])
+    sd = 1.0 - 1.0 / (max_amplification * max_amplification)
+    m2 = sd * sd - g01 * g01
+    m3 = sd * (sd * sd - (g01 * g01 + g02 * g02 + g12 * g12)) + 2.0 * g01 * g02 * g12
+    e = 1e-12
+    out = (m2 < -e) | ((m2 > e) & (m3 < -e))
+    unsure = ~((m2 < -e) | ((m2 > e) & (np.abs(m3) > e)))  # also NaN
+    if unsure.any():
+        sub = ChainArrays(*(np.broadcast_to(f, u.shape[:-2] + (np.shape(f)[-1],))[unsure]
+                            for f in chains))
+        out[unsure] = amplification(points[unsure], theta[unsure], sub).length > max_amplification
+    return out
+
+
+def _near_singular(job: _Job, c: _Chunk, fw, chains: ChainArrays, theta, L) -> NDArray[np.bool_]:
+    """``(K, Q)``: robot-points near a parallel singularity (see :mod:`deltacomp.tolerance`): the
+    forward refused the pose (reason 4), or ``amplification(reached, theta, chains).length >
+    max_amplification``, evaluated (:func:`_amplification_exceeds`) only where
+    :func:`_amplification_radius`'s test cannot exclude it."""
+    sing = fw.reason == 4
+    R = job.amp_radius[c.p0 : c.p1]
+    if np.all(R == np.inf):
+        return sing
+    b = _centre_shift_bound(chains, job.nominal_chains)  # (K, 1) or (K, Q)
+    with np.errstate(invalid="ignore"):
+        cand = fw.reachable & ~(L + b <= R)
+    ki, qi = np.nonzero(cand)
+    if ki.size:
+        K, Q = cand.shape
+        sub = ChainArrays(*(np.broadcast_to(f, (K, Q, np.shape(f)[-1]))[ki, qi] for f in chains))
+        sing[ki, qi] = _amplification_exceeds(fw.points[ki, qi], theta[qi], sub, job.max_amplification)
+    return sing
+
+
+def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
+    """Sample the chunk's blocks and compute their statistics at the chunk's points."""
+    B = BLOCK_SIZE
+    sizes = [min(B, job.n_samples - b * B) for b in range(c.first_block, c.first_block + c.n_blocks)]
+    us = [_block_uniforms(job.seed, c.first_block + j, m) for j, m in enumerate(sizes)]
+    u = np.concatenate(us) if len(us) > 1 else us[0]
+    sample = _sample_from_uniforms(job.tol, job.robot, u)
+    theta = job.theta[c.p0 : c.p1]
+    chains = sample_chains(job.robot, sample, theta)
+    fw = solve_forward(theta, chains)
+    K, Q = fw.reachable.shape
+    X = np.empty((K, Q, 4))  # dx, dy, dz, length
+    d = X[..., :3]
+    np.subtract(fw.points, job.points[c.p0 : c.p1], out=d)
+    L = X[..., 3]
+    np.multiply(d[..., 0], d[..., 0], out=L)
+    L += d[..., 1] * d[..., 1]
+    L += d[..., 2] * d[..., 2]
+    np.sqrt(L, out=L)
+    sing = _near_singular(job, c, fw, chains, theta, L)
+    ok = fw.reachable & ~sing
+    n_failed = (~fw.reachable & ~sing).sum(axis=0).astype(np.int64)
+    n_singular = sing.sum(axis=0).astype(np.int64)
+    del fw, chains, sing
+    allok = bool(ok.all())
+    okq = None if allok else ok[..., None]
+    counts = job.hist.counts(X, okq, absolute=True)
+    if allok:
+        maxabs = np.maximum(X.max(axis=0), -X.min(axis=0))
+    else:
+        maxabs = np.maximum(np.where(okq, X, -np.inf).max(axis=0), -np.where(okq, X, np.inf).min(axis=0))
+    within = inside_all = None
+    if job.spec_mm is not None:
+        inside = ok & (L <= job.spec_mm)
+        within = inside.sum(axis=0).astype(np.int64)
+        inside_all = inside.all(axis=1)
+    sp = job.sobol_points
+    sp = sp[(sp >= c.p0) & (sp < c.p1)] - c.p0
+    moments, sobol = [], []
+    start = 0
+    for j, m in enumerate(sizes):
+        sl = slice(start, start + m)
+        start += m
+        moments.append(block_moments(X[sl], okq[sl] if okq is not None else None, axis=0))
+        if c.first_block + j < job.sobol_blocks:
+            sobol.append(_sobol_block(job, u[sl], d[sl][:, sp], ok[sl][:, sp]))
+    return _ChunkResult(c, K, moments, sobol, counts, maxabs, n_failed, n_singular, within, inside_all)
+
+
+def _sobol_block(job: _Job, u, d, ok):
+    """Per input group: robots (weights) and sums of the errors per bin of its uniforms."""
+    n, S = ok.shape
+    y = np.where(ok[..., None], d, 0.0).reshape(n, S * 3)
+    w = ok.astype(np.float64)
+    out = []
+    for g in job.sobol_groups:
+        bins, nb = _group_bins(u[:, g.index, :], g.dims)
+        ic = bins[:, None] * S + np.arange(S)[None, :]
+        cnt = np.bincount(ic.ravel(), weights=w.ravel(), minlength=nb * S).reshape(nb, S)
+        isum = bins[:, None] * (S * 3) + np.arange(S * 3)[None, :]
+        sums = np.bincount(isum.ravel(), weights=y.ravel(), minlength=nb * S * 3).reshape(nb, S, 3)
+        out.append((cnt, sums))
+    return out

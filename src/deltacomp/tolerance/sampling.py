@@ -1,0 +1,145 @@
+"""Sampling robots from tolerances: the seeded blocks of uniforms (:data:`BLOCK_SIZE` robots,
+a fixed layout of 75 uniforms each), their transformation into error vectors and joint
+displacements (:class:`RobotSample`, :func:`sample_robots`) and the sampled robots' effective
+chain parameters (:func:`sample_chains`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..exceptions import DeltaCompError, ParameterError
+from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, ChainArrays, DeltaRobot
+from ..kinematics import as_batch3
+from .spec import SourceTolerance, Tolerances
+
+__all__ = ["BLOCK_SIZE", "RobotSample", "sample_robots", "sample_chains"]
+
+#: Robots per sample block (the unit of seeding and of ordered merging).
+BLOCK_SIZE = 2048
+#: Uniforms drawn per robot, source and chain (the fixed layout).
+_DIMS_PER_GROUP = 3
+
+
+@dataclass(frozen=True)
+class RobotSample:
+    """Sampled robots (leading axis ``n``): their error vectors and joint displacements.
+
+    Attributes
+    ----------
+    errors : ndarray, (n, 25)
+        Error parameters of each robot (the robot's own errors plus the draws), in
+        :meth:`ErrorParams.vector_names` order, mm and rad. Clearance-model sources are 0 here.
+    base_shift : ndarray, (n, 3, 2), mm
+        Displacement of the revolute joint ``A_i`` (radial, vertical) for ``Re`` drawn as a
+        clearance, else zeros.
+    platform_shift : ndarray, (n, 3, 3), mm
+        Displacement of driven arm i's spherical joint (radial, vertical, tangential) for ``rho``
+        drawn as a clearance, else zeros.
+    """
+
+    errors: NDArray[np.float64]
+    base_shift: NDArray[np.float64]
+    platform_shift: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return self.errors.shape[0]
+
+
+def _block_uniforms(seed: int, block: int, n: int) -> NDArray[np.float64]:
+    """The uniforms ``(n, 25, 3)`` in (0, 1) of sample block ``block``."""
+    ss = np.random.SeedSequence(seed, spawn_key=(block,))
+    u = np.random.Generator(np.random.PCG64(ss)).random((n, 25, _DIMS_PER_GROUP))
+    return np.maximum(u, 2.0**-60, out=u)
+
+
+def _sample_from_uniforms(tol: Tolerances, robot: DeltaRobot, u: NDArray[np.float64]) -> RobotSample:
+    n = u.shape[0]
+    errors = np.broadcast_to(robot.errors.as_vector(), (n, 25)).copy()
+    base = np.zeros((n, 3, 2))
+    plat = np.zeros((n, 3, 3))
+    for k, s in enumerate(ERROR_SOURCES):
+        t: SourceTolerance = getattr(tol, s)
+        sl = slice(3 * k, 3 * k + 3) if s != "dd" else slice(24, 25)
+        d = t.dims
+        x = t.transform(u[:, sl, : max(d, 1)])
+        if t.is_clearance:
+            if s == "Re":
+                base = base + x
+            else:
+                plat = plat + x
+        else:
+            errors[:, sl] += x
+    return RobotSample(errors=errors, base_shift=base, platform_shift=plat)
+
+
+def sample_robots(robot: DeltaRobot, tol: Tolerances, n: int, seed: int = 0) -> RobotSample:
+    """The first ``n`` robots :func:`run_monte_carlo` samples with this ``seed``.
+
+    Parameters
+    ----------
+    robot : DeltaRobot
+        Nominal geometry; its errors are added to every draw as a systematic offset.
+    tol : Tolerances
+    n : int
+        Number of robots (>= 1).
+    seed : int
+    """
+    n = _check_count("samples", n)
+    parts = []
+    for b in range(-(-n // BLOCK_SIZE)):
+        m = min(BLOCK_SIZE, n - b * BLOCK_SIZE)
+        parts.append(_sample_from_uniforms(tol, robot, _block_uniforms(seed, b, m)))
+    return RobotSample(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(RobotSample)))
+
+
+def sample_chains(robot: DeltaRobot, sample: RobotSample, theta: ArrayLike | None = None) -> ChainArrays:
+    """Effective parameters of sampled robots as :class:`ChainArrays` with leading dims ``(n, 1)``.
+
+    The fields broadcast against points or angles of shape ``(M, 3)``: evaluate all robots at
+    all points with ``kinematics.solve_forward(theta, chains)``. A spherical-joint clearance with
+    a tangential component needs the commanded angles ``theta (M, 3)`` rad: the fields are then
+    ``(n, M, 3)`` (see :mod:`deltacomp.tolerance`).
+    """
+    e = sample.errors
+    n = e.shape[0]
+    per = {s: e[:, 3 * k : 3 * k + 3] for k, s in enumerate(PER_CHAIN_SOURCES)}
+    base, plat = sample.base_shift, sample.platform_shift
+    r1 = robot.r1 + per["dr1"] + base[..., 0]
+    r2 = robot.r2 + per["dr2"] + plat[..., 0]
+    a = robot.a + per["da"] + per["Re"]
+    c = robot.c + per["dc"] + per["rho"]
+    alpha = np.asarray(robot.alpha) + per["dalpha"]
+    dtheta = per["dtheta"]
+    D = robot.d + e[:, 24:25]
+    if np.any(base[..., 1]) or np.any(plat[..., 1]):
+        D = D - base[..., 1] + plat[..., 1]
+    f = [v[:, None, :] for v in (r1, r2, a, c, alpha, dtheta, D)]
+    dt = plat[..., 2]
+    if np.any(dt):
+        if theta is None:
+            raise ParameterError("a spherical-joint clearance with a tangential part needs the "
+                                 "commanded angles theta to build the chains")
+        th = as_batch3(theta, "theta")
+        if th.ndim != 2:
+            raise ParameterError(f"theta: expected shape (M, 3), got {th.shape}")
+        r1f, r2f, af, alf, dthf = f[0], f[1], f[2], f[4], f[5]
+        xl = r1f - r2f + af * np.cos(th[None, :, :] + dthf)
+        t = dt[:, None, :]
+        f[0] = r1f + (np.hypot(xl, t) - xl)
+        f[4] = alf + np.arctan2(t, xl)
+        for k in (1, 2, 3, 5, 6):
+            f[k] = np.broadcast_to(f[k], (n, th.shape[0], f[k].shape[-1]))
+    return ChainArrays(*f)
+
+
+def _check_count(name: str, n: Any) -> int:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        if isinstance(n, float) and n.is_integer() and n >= 1:
+            return int(n)
+        raise DeltaCompError(f"{name}: expected a whole number >= 1, got {n!r}")
+    return int(n)
