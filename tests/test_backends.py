@@ -108,3 +108,27 @@ def test_every_backend_inverts_the_paper_point(each_backend):
     theta = dc.DeltaRobot.paper().inverse([0.0, -500.0, 0.0])
     assert dc.backend() == each_backend
     assert np.allclose(np.degrees(theta), 40.54160187350452, atol=1e-12)
+
+
+def test_monte_carlo_chunks_run_with_the_callers_backend(monkeypatch):
+    """Monte Carlo chunks run on pool threads (and Dask workers): they take the caller's
+    selection with them, not the pool thread's default."""
+    from deltacomp.tolerance import chunk
+
+    seen = []
+    real = chunk._run_chunk_here
+
+    def spy(job, c):
+        seen.append(dc.backend())
+        return real(job, c)
+
+    monkeypatch.setattr(chunk, "_run_chunk_here", spy)
+    robot = dc.DeltaRobot.paper()
+    pts = dc.paper_trajectory(dc.paper_times())[:4]
+    with dc.backend("numpy"):
+        res = dc.run_monte_carlo(robot, dc.Tolerances.paper_table2(), pts, 4096, seed=1,
+                                 workers=2, chunk_size=1)
+    assert len(seen) >= 2 and set(seen) == {"numpy"}
+    with dc.backend("numpy"):
+        one = dc.run_monte_carlo(robot, dc.Tolerances.paper_table2(), pts, 4096, seed=1, workers=1)
+    assert res.identical(one)

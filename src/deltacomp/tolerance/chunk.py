@@ -11,11 +11,12 @@ this module.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..backends import BackendState, current_state
 from ..geometry import ChainArrays, DeltaRobot
 from ..kinematics import amplification, loop_vectors, solve_forward
 from .sampling import BLOCK_SIZE, _block_uniforms, _sample_from_uniforms, sample_chains
@@ -46,6 +47,8 @@ class _Job:
     max_amplification: float
     amp_radius: NDArray[np.float64]  # (M,) mm, see _amplification_radius
     nominal_chains: ChainArrays  # the nominal robot's, fields (3,) (D (1,))
+    # the caller's backend selection: applied by every chunk, on a thread or a Dask worker
+    backend: BackendState = field(default_factory=current_state)
 
 
 @dataclass(frozen=True)
@@ -182,7 +185,13 @@ def _near_singular(job: _Job, c: _Chunk, fw, chains: ChainArrays, theta, L) -> N
 
 
 def _run_chunk(job: _Job, c: _Chunk) -> _ChunkResult:
-    """Sample the chunk's blocks and compute their statistics at the chunk's points."""
+    """Sample the chunk's blocks and compute their statistics at the chunk's points, with the
+    backend the run was started with (a pool thread or a Dask worker has its own context)."""
+    with job.backend.apply():
+        return _run_chunk_here(job, c)
+
+
+def _run_chunk_here(job: _Job, c: _Chunk) -> _ChunkResult:
     B = BLOCK_SIZE
     sizes = [min(B, job.n_samples - b * B) for b in range(c.first_block, c.first_block + c.n_blocks)]
     us = [_block_uniforms(job.seed, c.first_block + j, m) for j, m in enumerate(sizes)]
