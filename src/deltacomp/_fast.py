@@ -62,7 +62,7 @@ __all__ = [
 ]
 
 from . import backends as _backends
-from .kinematics import FORWARD_ROUNDING, FORWARD_RTOL, NPAR
+from ._chains import FORWARD_ROUNDING, FORWARD_RTOL, NPAR
 from .parameters import N_PARAMS, QUANTITIES, REGISTRY  # table: cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2
 
 _EPS = float(np.finfo(np.float64).eps)

@@ -24,6 +24,7 @@ This module is at the bottom of the package: it imports nothing of deltacomp at 
 from __future__ import annotations
 
 import contextvars
+import importlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -51,9 +52,9 @@ NO_NUMBA_ENV = "DELTACOMP_NO_NUMBA"
 
 
 def _load_numba() -> ModuleType:
-    from . import _fast
-
-    return _fast
+    # by name, as a plugin: the kernels module imports this one (for the thread count), and the
+    # registry must not import it back
+    return importlib.import_module(f"{__package__}._fast")
 
 
 #: name -> loader; a loader returns the kernels module, or None for the NumPy reference path,

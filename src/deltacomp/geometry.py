@@ -28,11 +28,13 @@ import math
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kinematics as _kin
+from ._chains import ChainArrays, param_table
 from .exceptions import ParameterError, RobotFileError
 from .parameters import N_PARAMS, REGISTRY
 
@@ -57,33 +59,6 @@ SOURCE_UNITS: dict[str, str] = REGISTRY.units
 _GEOMETRY_KEYS = ("r1_mm", "r2_mm", "a_mm", "c_mm", "d_mm", "alpha_deg", "alpha_rad")
 _PAPER_GEOMETRY = dict(r1=200.0, r2=200.0, a=200.0, c=400.0, d=0.0)
 _PAPER_ALPHA_DEG = (0.0, 120.0, 240.0)
-
-
-class ChainArrays(NamedTuple):
-    """Effective (actual) per-chain parameters as arrays, the input of the kinematic kernels.
-
-    Every field broadcasts against a trailing chain axis of length 3: shape ``(..., 3)``
-    (``D`` may be ``(..., 1)``). Leading dimensions let one call evaluate many robots at once.
-
-    Attributes
-    ----------
-    r1, r2, a, c : ndarray, (..., 3), mm
-        Effective fixed/moving platform radius, driving and driven arm length of each chain.
-    alpha : ndarray, (..., 3), rad
-        Effective chain angle about Y.
-    dtheta : ndarray, (..., 3), rad
-        Driving error (actual arm angle minus commanded).
-    D : ndarray, (..., 1), mm
-        Effective tool offset below the platform centre, ``d + dd``.
-    """
-
-    r1: NDArray[np.float64]
-    r2: NDArray[np.float64]
-    a: NDArray[np.float64]
-    c: NDArray[np.float64]
-    alpha: NDArray[np.float64]
-    dtheta: NDArray[np.float64]
-    D: NDArray[np.float64]
 
 
 def _triple(name: str, value: Any) -> tuple[float, float, float]:
@@ -308,23 +283,17 @@ class DeltaRobot:
     @cached_property
     def _kernel_table(self) -> np.ndarray:
         """Flat parameter table of the compiled kernels (see ``kinematics.param_table``)."""
-        from .kinematics import param_table
-
         return param_table(self.chains()).reshape(-1)
 
     @cached_property
     def _nominal_kernel_table(self) -> np.ndarray:
         """The same for the nominal robot (what a compensated command is the inverse of)."""
-        from .kinematics import param_table
-
         return param_table(self.chains(nominal=True)).reshape(-1)
 
     # ------------------------------------------------------------------ kinematics
     def solve_inverse(self, points: ArrayLike, *, branch: str = "outward"):
         """Full inverse kinematics; see :func:`deltacomp.kinematics.solve_inverse`."""
-        from .kinematics import robot_solve_inverse
-
-        return robot_solve_inverse(self, points, branch)
+        return _kin.robot_solve_inverse(self, points, branch)
 
     def inverse(self, points: ArrayLike, *, branch: str = "outward", unreachable: str = "raise"):
         """Commanded driving angles ``theta (..., 3)`` rad that put the tool at ``points`` mm.
@@ -334,15 +303,11 @@ class DeltaRobot:
         ``'mask'`` returns ``(theta, reachable)``, NaN angles and a boolean mask ``(...)`` (the
         reasons per chain: :meth:`solve_inverse`).
         """
-        from .kinematics import robot_inverse
-
-        return robot_inverse(self, points, branch, unreachable)
+        return _kin.robot_inverse(self, points, branch, unreachable)
 
     def solve_forward(self, theta: ArrayLike):
         """Full forward kinematics; see :func:`deltacomp.kinematics.solve_forward`."""
-        from .kinematics import robot_solve_forward
-
-        return robot_solve_forward(self, theta)
+        return _kin.robot_solve_forward(self, theta)
 
     def forward(self, theta: ArrayLike, *, unreachable: str = "raise"):
         """Tool position ``(..., 3)`` mm of this (actual) robot for commanded ``theta (..., 3)`` rad.
@@ -350,9 +315,7 @@ class DeltaRobot:
         ``unreachable`` as in :meth:`inverse`: ``'raise'`` (default), ``'nan'`` or ``'mask'``
         (``(points, reachable)``).
         """
-        from .kinematics import robot_forward
-
-        return robot_forward(self, theta, unreachable)
+        return _kin.robot_forward(self, theta, unreachable)
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict[str, dict[str, Any]]:

@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import backends as _backends
 from .exceptions import ShapeError, UnreachableError
-from .geometry import ChainArrays
+from ._chains import FORWARD_ROUNDING, FORWARD_RTOL, NPAR, ChainArrays, param_table
 
 __all__ = [
     "REASONS",
@@ -107,11 +107,6 @@ FORWARD_REASONS = {
     4: "near a parallel (type-II) singularity: the solution cannot be trusted to the forward "
     "tolerance (two or more driven arms nearly parallel)",
 }
-#: A forward solution is returned only if its rounding-error bound is at most this times c_1
-#: (4e-7 mm for the paper's c = 400 mm); see :func:`_reference_solve_forward`.
-FORWARD_RTOL = 1e-9
-#: Rounding allowed in each sphere centre and radius, in units of eps times the problem's size L.
-FORWARD_ROUNDING = 8.0
 _EPS = float(np.finfo(np.float64).eps)
 _SQRT3 = float(np.sqrt(3.0))
 _BRANCHES = {"outward": -1.0, "inward": 1.0}
@@ -158,44 +153,6 @@ def use_backend(name: str | None):
     """Context manager: ``name`` inside the block (``None``: the process default), the previous
     choice after; the same as ``backend(name)`` (kept for callers of the earlier API)."""
     return _backends.backend(name if name is not None else _backends._default_name())
-
-
-#: Number of parameters per chain of the kernels' parameter table, see :func:`param_table`.
-NPAR = 9
-
-
-def param_table(chains: ChainArrays) -> NDArray[np.float64]:
-    """The compiled kernels' parameter table of ``chains``: shape ``(..., 3, NPAR)`` float64.
-
-    Per chain: ``cos alpha, sin alpha, r2 - r1, a, c, dtheta, D, a^2, c^2`` (mm, rad, mm^2).
-
-    Raises
-    ------
-    ShapeError
-        The fields do not broadcast to ``(..., 3)``.
-    """
-    f = [np.asarray(v, dtype=np.float64) for v in chains]
-    try:
-        shape = np.broadcast_shapes(*(v.shape for v in f), (3,))
-    except ValueError:
-        raise ShapeError(
-            "chains: fields must broadcast to (..., 3); got shapes "
-            + ", ".join(f"{n} {v.shape}" for n, v in zip(ChainArrays._fields, f))
-        ) from None
-    if shape[-1] != 3:
-        raise ShapeError(f"chains: fields must broadcast to (..., 3), got {shape}")
-    r1, r2, a, c, alpha, dtheta, D = f
-    out = np.empty(shape + (NPAR,))
-    out[..., 0] = np.cos(alpha)
-    out[..., 1] = np.sin(alpha)
-    out[..., 2] = r2 - r1
-    out[..., 3] = a
-    out[..., 4] = c
-    out[..., 5] = dtheta
-    out[..., 6] = D
-    out[..., 7] = a * a
-    out[..., 8] = c * c
-    return out
 
 
 def _batch_shape(arr: NDArray, table: NDArray, what: str) -> tuple[int, ...]:
