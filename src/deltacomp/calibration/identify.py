@@ -1,0 +1,266 @@
+"""Identifiability: what a set of measurements can identify, from the SVD of the column-scaled
+identification Jacobian: numerical rank, condition number, every unidentifiable direction written
+with parameter names, and a base (identifiable) parameter set chosen automatically.
+
+Column scaling
+--------------
+Each parameter's column is divided by its *position effect*: the RMS over the measured poses of
+``|dT/de_k|`` (mm per mm or per rad). One scaled unit of every parameter thus moves the tool by
+1 mm RMS, which makes the singular values comparable between mm and rad parameters and keeps a
+parameter that moves the tool but not the measured quantity (``dd`` for distances) at a zero
+column instead of rescaling rounding noise to unit norm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry import DeltaRobot
+from ._json import _json_safe
+from .measurements import Measurements
+from .model import FRAME_NAMES, _make_model, _start_vector, parameter_candidates, resolve_names
+
+__all__ = ["Dependency", "Identifiability", "identifiability"]
+
+# Which parameter to fix first when a set of parameters cannot be separated: the clearance terms
+# (they act exactly like the dimension errors), the moving-platform radius (only r1 - r2 counts),
+# then what a frame or a distance cannot see (dd, the common chain rotation: chain 1 defines X).
+_FIX_PREFERENCE: tuple[str, ...] = (
+    tuple(f"{s}_{i}" for s in ("dr2", "Re", "rho") for i in (1, 2, 3))
+    + ("dd", "dalpha_1", "dalpha_2", "dalpha_3")
+    + tuple(f"{s}_{i}" for s in ("dr1", "da", "dc", "dtheta") for i in (1, 2, 3))
+    + FRAME_NAMES
+)
+
+
+@dataclass(frozen=True)
+class Dependency:
+    """One direction of the parameters that the measurements cannot see.
+
+    Attributes
+    ----------
+    fixed : str
+        The parameter held at its start value because of this direction.
+    coefficients : dict of str to float
+        The unidentifiable direction (``fixed`` has coefficient 1): moving the parameters by
+        ``t * coefficients`` changes no measured value (to first order; exactly for structural
+        dependencies such as ``r1`` / ``r2``).
+    direction : str
+        The same as text, e.g. ``'dr2_1 + dr1_1'``.
+    acts_as : str
+        What the fixed parameter's effect equals, e.g. ``'dr2_1 acts as -dr1_1'``, ``'Re_2 acts
+        as da_2'``, or ``'dd has no effect on these measurements'``.
+    """
+
+    fixed: str
+    coefficients: dict[str, float]
+    direction: str
+    acts_as: str
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """What a set of measurements can identify (see :func:`identifiability`).
+
+    Attributes
+    ----------
+    names : list of str
+        The candidate parameters examined.
+    singular_values : ndarray
+        Of the column-scaled identification Jacobian over ``names`` (descending).
+    rank : int
+        Numerical rank (singular values above ``rtol * max``).
+    rtol : float
+    condition_number : float
+        Of the scaled Jacobian over the ``base`` parameters (finite by construction).
+    base : list of str
+        An identifiable parameter set of size ``rank`` (the parameters to fit).
+    dependencies : list of Dependency
+        One per parameter of ``names`` not in ``base``, with the direction that made it so.
+    estimates : dict of str to str
+        For each base parameter whose estimate absorbs fixed ones, what it estimates, e.g.
+        ``{'dr1_1': 'dr1_1 - dr2_1', 'da_2': 'da_2 + Re_2'}``.
+    scale : ndarray
+        Position effect (mm per unit) used to scale each column of ``names``.
+    null_space : ndarray, (len(names), len(dependencies))
+        Unscaled null directions, column j has 1 at ``dependencies[j].fixed`` and 0 at the other
+        fixed parameters.
+    """
+
+    names: list[str]
+    singular_values: NDArray[np.float64]
+    rank: int
+    rtol: float
+    condition_number: float
+    base: list[str]
+    dependencies: list[Dependency]
+    estimates: dict[str, str]
+    scale: NDArray[np.float64]
+    null_space: NDArray[np.float64]
+
+    @property
+    def fixed(self) -> list[str]:
+        return [d.fixed for d in self.dependencies]
+
+    @property
+    def full_rank(self) -> bool:
+        return self.rank == len(self.names)
+
+    def describe(self) -> str:
+        """Several lines of text: rank, condition number, every dependency."""
+        lines = [
+            f"rank {self.rank} of {len(self.names)} candidate parameters, condition number of the "
+            f"base set {self.condition_number:.4g}"
+        ]
+        for d in self.dependencies:
+            lines.append(f"  not identifiable: {d.direction}  ({d.acts_as}; {d.fixed} fixed)")
+        for k, v in self.estimates.items():
+            lines.append(f"  {k} estimates {v}")
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        return _json_safe({
+            "candidates": list(self.names),
+            "rank": self.rank,
+            "rank_rtol": self.rtol,
+            "condition_number": self.condition_number,
+            "singular_values": self.singular_values.tolist(),
+            "base_parameters": list(self.base),
+            "unidentifiable": [
+                {"fixed": d.fixed, "direction": d.direction, "acts_as": d.acts_as,
+                 "coefficients": d.coefficients}
+                for d in self.dependencies
+            ],
+            "base_estimates": dict(self.estimates),
+        })
+
+
+def _fmt_coef(c: float) -> str:
+    r = round(c)
+    if abs(c - r) < 1e-6 * max(1.0, abs(c)):
+        return "" if abs(r) == 1 else f"{abs(int(r))} "
+    return f"{abs(c):.4g} "
+
+
+def _combo(terms: Sequence[tuple[float, str]]) -> str:
+    out = ""
+    for k, (c, name) in enumerate(terms):
+        sign = "-" if c < 0 else "+"
+        mag = _fmt_coef(c)
+        if k == 0:
+            out = ("-" if c < 0 else "") + mag + name
+        else:
+            out += f" {sign} {mag}{name}"
+    return out
+
+
+def _analyse(Jw: NDArray[np.float64], scale: NDArray[np.float64], names: list[str], rtol: float,
+             what: str) -> Identifiability:
+    """Identifiability from the weighted Jacobian over ``names`` and their position effects."""
+    p = len(names)
+    safe = np.where(scale > 0, scale, 1.0)
+    Js = Jw / safe
+    if Js.shape[0] == 0:
+        sv, Vt = np.zeros(0), np.eye(p)
+    else:
+        _, sv, Vt = np.linalg.svd(Js, full_matrices=Js.shape[0] < p)
+    smax = sv[0] if sv.size and sv[0] > 0 else 1.0
+    rank = int(np.sum(sv > rtol * smax))
+    sv_full = np.concatenate([sv, np.zeros(p - sv.size)]) if sv.size < p else sv[:p]
+    N = Vt[rank:].T  # scaled null basis (p, k), orthonormal
+    k = N.shape[1]
+    order = [n for n in _FIX_PREFERENCE if n in names] + [n for n in names if n not in _FIX_PREFERENCE]
+    fixed_idx: list[int] = []
+    for name in order:
+        if len(fixed_idx) == k:
+            break
+        trial = fixed_idx + [names.index(name)]
+        if np.linalg.svd(N[trial], compute_uv=False)[-1] > 1e-6:
+            fixed_idx = trial
+    base_idx = [i for i in range(p) if i not in fixed_idx]
+    deps: list[Dependency] = []
+    estimates: dict[str, list[tuple[float, str]]] = {}
+    Nu = np.zeros((p, k))
+    if k:
+        Nn = N @ np.linalg.inv(N[fixed_idx])  # scaled, 1 at its fixed parameter
+        Nn[np.abs(Nn) < 1e-7] = 0.0
+        Nu = Nn / safe[:, None] * safe[fixed_idx][None, :]  # unscaled: unit of fixed per unit
+        for j, fi in enumerate(fixed_idx):
+            coefs = {names[i]: float(Nu[i, j]) for i in [fi] + base_idx if Nn[i, j] != 0.0}
+            fname = names[fi]
+            others = [(c, n) for n, c in coefs.items() if n != fname]
+            terms = sorted([(1.0, fname)] + others, key=lambda t: names.index(t[1]))
+            if terms[0][0] < 0:
+                terms = [(-c, n) for c, n in terms]
+            direction = _combo(terms)
+            if not others:
+                acts = f"{fname} has no effect on {what}"
+            else:
+                acts = f"{fname} acts as " + _combo([(-c, n) for c, n in others])
+            deps.append(Dependency(fname, coefs, direction, acts))
+            for c, n in others:
+                estimates.setdefault(n, [(1.0, n)]).append((-c, fname))
+    if base_idx and Js.shape[0]:
+        sb = np.linalg.svd(Js[:, base_idx], compute_uv=False)
+        cond = float(sb[0] / sb[-1]) if sb[-1] > 0 else math.inf
+    else:
+        cond = math.inf
+    return Identifiability(
+        names=list(names),
+        singular_values=sv_full,
+        rank=rank,
+        rtol=rtol,
+        condition_number=cond,
+        base=[names[i] for i in base_idx],
+        dependencies=deps,
+        estimates={n: _combo(t) for n, t in estimates.items()},
+        scale=scale,
+        null_space=Nu,
+    )
+
+
+def _what(meas: Measurements) -> str:
+    if meas.n_positions and meas.n_distances:
+        return "the measured positions and distances"
+    return "the measured positions" if meas.n_positions else "the measured distances"
+
+
+def identifiability(
+    robot: DeltaRobot,
+    measurements: Measurements,
+    names: str | Iterable[str] | None = None,
+    *,
+    frame: bool = False,
+    rtol: float = 1e-8,
+) -> Identifiability:
+    """What ``measurements`` can identify of ``robot``'s error parameters.
+
+    The identification Jacobian (weighted residuals by parameters) is evaluated at the
+    measurements' poses on ``robot`` (its errors are the linearisation point), its columns are
+    scaled by their position effect (module docstring), and its SVD gives the numerical rank
+    (singular values above ``rtol`` times the largest) and the null space. A base set is chosen
+    by fixing, for each null direction, the first parameter in a fixed preference order (clearance
+    terms, then ``dr2``, ``dd``, ``dalpha_1``, ...) whose removal restores full rank; the null
+    directions are rewritten so that each has coefficient 1 at its fixed parameter.
+
+    Parameters
+    ----------
+    names : str or list of str, optional
+        Candidate parameters (see :func:`resolve_names`); default all (with the frame's six).
+    frame : bool
+        Include an instrument frame (needs position rows).
+    rtol : float
+        Relative singular value below which a direction counts as unidentifiable.
+    """
+    model = _make_model(robot, measurements, frame)
+    full = _start_vector(robot, model, measurements)
+    cand = resolve_names(names, frame=frame) or parameter_candidates(frame)
+    idx = [model.full_names().index(n) for n in cand]
+    Jw = model.jacobian(full)[:, idx]
+    scale = model.position_effect(full)[idx]
+    return _analyse(Jw, scale, cand, rtol, _what(measurements))

@@ -1,0 +1,206 @@
+"""The identification model: parameter names, the full parameter vector, the prediction of the
+measurements and its analytic Jacobian.
+
+The full parameter vector is the 25 error parameters of :class:`~deltacomp.geometry.ErrorParams`
+(in the order of :func:`parameter_candidates`), followed with an instrument frame by the six
+:data:`FRAME_NAMES`.
+
+Measurement model
+-----------------
+A position row ``k`` predicts ``m_k = F(T(theta_k; e))`` where ``T`` is the exact forward kinematics
+of the robot with errors ``e`` and ``F`` is the identity or the instrument frame
+``F(p) = R0 Rx(rx) Rz(rz) (Ry(ry) p + t)`` (``R0``: a fixed rotation found by aligning the
+measured points with the start robot's, so that ``rx, ry, rz`` are small corrections; this order
+makes ``ry`` act exactly like a common change of the three ``dalpha_i`` and ``t_y`` exactly like
+``-dd``). A distance row predicts ``|T(theta_A) - T(theta_B)|``, which no rigid transform changes.
+Residuals are divided by ``sigma_mm`` (default 1 mm: only the ratios between rows matter, the
+residual variance scales the standard errors).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..error_models import parameter_jacobian, parameter_units
+from ..exceptions import ConvergenceError, ParameterError
+from ..geometry import PER_CHAIN_SOURCES, DeltaRobot, ErrorParams
+from ..kinematics import solve_forward
+from .frame import InstrumentFrame, _kabsch
+from .measurements import MeasurementError, Measurements
+
+__all__ = ["FRAME_NAMES", "parameter_candidates", "parameter_unit", "resolve_names"]
+
+#: Names of the instrument-frame parameters (translation mm, rotation rad).
+FRAME_NAMES: tuple[str, ...] = ("frame_tx", "frame_ty", "frame_tz", "frame_rx", "frame_ry", "frame_rz")
+FRAME_UNITS: tuple[str, ...] = ("mm", "mm", "mm", "rad", "rad", "rad")
+
+_ERROR_NAMES: tuple[str, ...] = tuple(ErrorParams.vector_names())
+_ERROR_UNITS: tuple[str, ...] = tuple(parameter_units())
+
+
+def parameter_candidates(frame: bool = False) -> list[str]:
+    """The 25 error parameter names, plus :data:`FRAME_NAMES` with ``frame``."""
+    return list(_ERROR_NAMES) + (list(FRAME_NAMES) if frame else [])
+
+
+def parameter_unit(name: str) -> str:
+    """``'mm'`` or ``'rad'`` for a parameter name of :func:`parameter_candidates`."""
+    if name in FRAME_NAMES:
+        return FRAME_UNITS[FRAME_NAMES.index(name)]
+    return _ERROR_UNITS[_ERROR_NAMES.index(name)]
+
+
+def resolve_names(spec: str | Iterable[str] | None, *, frame: bool = False) -> list[str] | None:
+    """Parameter names from a user's list: full names (``da_2``), source names for all chains
+    (``da``), ``frame`` for the six frame parameters, ``all``; comma-separated text or a list.
+
+    Returns None for None (the default: all identifiable parameters). Order follows
+    :func:`parameter_candidates`.
+    """
+    if spec is None:
+        return None
+    items = [s.strip() for s in (spec.split(",") if isinstance(spec, str) else spec)]
+    items = [s for s in items if s]
+    if not items:
+        raise ParameterError("empty list of parameters to fit")
+    cand = parameter_candidates(frame=True)
+    chosen: set[str] = set()
+    for s in items:
+        if s == "all":
+            chosen.update(parameter_candidates(frame))
+        elif s == "frame":
+            chosen.update(FRAME_NAMES)
+        elif s in cand:
+            chosen.add(s)
+        elif s in PER_CHAIN_SOURCES:
+            chosen.update(f"{s}_{i}" for i in (1, 2, 3))
+        else:
+            raise ParameterError(
+                f"unknown parameter {s!r}; valid: a source ({', '.join(PER_CHAIN_SOURCES)}, dd), "
+                f"a per-chain name like da_2, {', '.join(FRAME_NAMES)}, 'frame' or 'all'"
+            )
+    if not frame and chosen & set(FRAME_NAMES):
+        raise ParameterError(
+            f"frame parameters {sorted(chosen & set(FRAME_NAMES))} requested without the instrument "
+            "frame (use frame=True / --frame)"
+        )
+    return [n for n in cand if n in chosen]
+
+
+@dataclass
+class _Model:
+    """Prediction of the measurements and their Jacobian for a full parameter vector."""
+
+    robot: DeltaRobot
+    meas: Measurements
+    frame_R0: NDArray[np.float64] | None  # None: no instrument frame
+
+    def __post_init__(self) -> None:
+        self.theta_all = self.meas.all_theta
+        self.n_pos = self.meas.n_positions
+        self.n_dist = self.meas.n_distances
+        self.w_pos = 1.0 / self.meas.sigma
+        self.w_dist = 1.0 / self.meas.distance_sigma
+        self.n_full = 25 + (6 if self.frame_R0 is not None else 0)
+
+    def robot_with(self, full: NDArray[np.float64]) -> DeltaRobot:
+        return self.robot.with_errors(ErrorParams.from_vector(full[:25]))
+
+    def frame(self, full: NDArray[np.float64]) -> InstrumentFrame | None:
+        if self.frame_R0 is None:
+            return None
+        return InstrumentFrame(np.array(full[25:31]), self.frame_R0)
+
+    def tool(self, full: NDArray[np.float64]):
+        """Tool positions and ``dT/de`` at every pose of the measurements."""
+        chains = self.robot_with(full).chains()
+        fw = solve_forward(self.theta_all, chains)
+        if not fw.reachable.all():
+            bad = np.flatnonzero(~fw.reachable)
+            raise ConvergenceError(
+                f"the fit left the robot's assembly mode: {len(bad)} measured pose(s) have no forward "
+                f"solution with the current parameters (first pose indices {bad[:5].tolist()}); "
+                "check the start robot and the measurements, or add bounds"
+            )
+        J = parameter_jacobian(fw.points, self.theta_all, chains, check=False)
+        return fw.points, J
+
+    def predict(self, full: NDArray[np.float64], *, jac: bool = False):
+        """Predicted measurement values (positions ``(n, 3)``, distances ``(m,)``) and, with
+        ``jac``, their Jacobians ``(n, 3, n_full)`` and ``(m, n_full)``."""
+        T, J = self.tool(full)
+        n, m = self.n_pos, self.n_dist
+        Tp, Jp = T[:n], J[:n]
+        fr = self.frame(full)
+        if fr is not None:
+            pred_p = fr.apply(Tp)
+        else:
+            pred_p = Tp
+        TA, TB = T[n : n + m], T[n + m :]
+        diff = TA - TB
+        dist = np.linalg.norm(diff, axis=-1)
+        if not jac:
+            return pred_p, dist
+        Jpos = np.zeros((n, 3, self.n_full))
+        if fr is not None:
+            Jpos[:, :, :25] = np.einsum("ij,njk->nik", fr.rotation, Jp)
+            Jpos[:, :, 25:] = fr.jacobian(Tp)
+        else:
+            Jpos[:, :, :25] = Jp
+        Jdist = np.zeros((m, self.n_full))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = diff / dist[:, None]
+        Jdist[:, :25] = np.einsum("nk,nkp->np", u, J[n : n + m] - J[n + m :])
+        return pred_p, dist, Jpos, Jdist
+
+    def residuals(self, full: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Weighted residuals (prediction - measurement) / sigma: 3 per position row, then 1 per
+        distance row."""
+        pred_p, dist = self.predict(full)
+        rp = (pred_p - self.meas.points) * self.w_pos[:, None]
+        rd = (dist - self.meas.distance) * self.w_dist
+        return np.concatenate([rp.ravel(), rd])
+
+    def jacobian(self, full: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Weighted Jacobian ``(n_equations, n_full)``."""
+        _, _, Jpos, Jdist = self.predict(full, jac=True)
+        Jpos = Jpos * self.w_pos[:, None, None]
+        Jdist = Jdist * self.w_dist[:, None]
+        return np.concatenate([Jpos.reshape(-1, self.n_full), Jdist])
+
+    def position_effect(self, full: NDArray[np.float64]) -> NDArray[np.float64]:
+        """RMS over all measured poses of ``|dT/de_k|`` (mm per unit), one per full parameter."""
+        T, J = self.tool(full)
+        s = np.sqrt(np.mean(np.sum(J * J, axis=-2), axis=0))
+        if self.frame_R0 is None:
+            return s
+        fr = self.frame(full)
+        Jf = fr.jacobian(T)
+        return np.concatenate([s, np.sqrt(np.mean(np.sum(Jf * Jf, axis=-2), axis=0))])
+
+    def full_names(self) -> list[str]:
+        return parameter_candidates(self.frame_R0 is not None)
+
+
+def _make_model(robot: DeltaRobot, meas: Measurements, frame: bool) -> _Model:
+    if frame and meas.n_positions < 3:
+        raise MeasurementError(
+            f"an instrument frame needs at least 3 position rows (got {meas.n_positions}); "
+            "distances alone cannot locate a frame"
+        )
+    return _Model(robot, meas, np.eye(3) if frame else None)
+
+
+def _start_vector(robot: DeltaRobot, model: _Model, meas: Measurements) -> NDArray[np.float64]:
+    full = robot.errors.as_vector()
+    if model.frame_R0 is None:
+        return full
+    T = robot.forward(meas.theta, unreachable="nan")
+    ok = np.isfinite(T).all(-1)
+    fr = _kabsch(T[ok], meas.points[ok])
+    model.frame_R0 = fr.R0
+    return np.concatenate([full, fr.params])

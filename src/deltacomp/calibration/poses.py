@@ -1,0 +1,132 @@
+"""Random commanded poses and pose pairs inside a workspace cylinder, well conditioned and never
+near-singular: the candidates of the measurement plans and the generic poses of the fit's
+structural rank."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..exceptions import ParameterError
+from ..geometry import DeltaRobot
+from ..kinematics import DEFAULT_MAX_AMPLIFICATION, amplification, as_batch3, conditioning, solve_inverse
+
+__all__ = ["Workspace", "random_poses", "random_pairs"]
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """A vertical cylinder of tool positions (mm): ``x^2 + z^2 <= radius^2``, ``y_min <= y <= y_max``.
+
+    :meth:`default` gives radius ``a / 2`` and ``y`` from ``-(c + d)`` down to
+    ``-(c + 0.8 a + d)`` (for the paper's robot: radius 100 mm, y from -400 to -560 mm).
+    """
+
+    radius_mm: float
+    y_min_mm: float
+    y_max_mm: float
+
+    def __post_init__(self) -> None:
+        if not (self.radius_mm >= 0 and self.y_min_mm < self.y_max_mm):
+            raise ParameterError(
+                f"workspace: need radius_mm >= 0 and y_min_mm < y_max_mm, got {self.radius_mm}, "
+                f"{self.y_min_mm}, {self.y_max_mm}"
+            )
+
+    @classmethod
+    def default(cls, robot: DeltaRobot) -> "Workspace":
+        return cls(0.5 * robot.a, -(robot.c + 0.8 * robot.a + robot.d), -(robot.c + robot.d))
+
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each of ``points (..., 3)`` mm lies in the cylinder, shape ``(...)``."""
+        p = as_batch3(points, "points")
+        return (np.hypot(p[..., 0], p[..., 2]) <= self.radius_mm) & (p[..., 1] >= self.y_min_mm) & (
+            p[..., 1] <= self.y_max_mm)
+
+    def sample(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+        """``n`` points uniform in the cylinder, ``(n, 3)`` mm."""
+        r = self.radius_mm * np.sqrt(rng.uniform(0.0, 1.0, n))
+        phi = rng.uniform(0.0, 2.0 * np.pi, n)
+        y = rng.uniform(self.y_min_mm, self.y_max_mm, n)
+        return np.stack([r * np.cos(phi), y, r * np.sin(phi)], axis=-1)
+
+
+def random_poses(
+    robot: DeltaRobot, n: int, rng: np.random.Generator | int | None = None,
+    workspace: Workspace | None = None, *, max_cond: float = 20.0,
+) -> NDArray[np.float64]:
+    """``n`` random commanded poses ``theta (n, 3)`` rad: the nominal inverse of uniform points of
+    ``workspace`` (default :meth:`Workspace.default`), keeping poses whose kinematic condition
+    number (``dT/dtheta``) is below ``max_cond``."""
+    rng = np.random.default_rng(rng)
+    ws = workspace or Workspace.default(robot)
+    nominal = robot.nominal()
+    out: list[NDArray] = []
+    have = 0
+    for _ in range(50):
+        th, ok = _good_poses(nominal, ws.sample(rng, max(2 * (n - have), 16)), max_cond)
+        out.append(th[ok])
+        have += int(ok.sum())
+        if have >= n:
+            break
+    theta = np.concatenate(out)[:n]
+    if len(theta) < n:
+        raise ParameterError(f"the workspace {ws} holds too few well-conditioned reachable poses")
+    return theta
+
+
+def _good_poses(nominal: DeltaRobot, pts: NDArray[np.float64], max_cond: float):
+    """Nominal inverse of ``pts (m, 3)`` mm and whether each pose is reachable with a kinematic
+    condition number below ``max_cond``: ``theta (m, 3)`` rad (NaN where not), ``ok (m,)``."""
+    res = solve_inverse(pts, nominal.chains())
+    ok = res.reachable.copy()
+    if ok.any():
+        c = conditioning(pts[ok], res.theta[ok], nominal.chains())
+        amp = amplification(pts[ok], res.theta[ok], nominal.chains()).length
+        # never plan a near-singular pose (issue 16), whatever max_cond allows
+        ok[np.flatnonzero(ok)[~((c.cond < max_cond) & (amp <= DEFAULT_MAX_AMPLIFICATION))]] = False
+    return res.theta, ok
+
+
+def random_pairs(
+    robot: DeltaRobot, n: int, rng: np.random.Generator | int | None = None,
+    workspace: Workspace | None = None, *, length_mm: float | None = None, max_cond: float = 20.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``n`` random pairs of commanded poses, ``theta_a, theta_b (n, 3)`` rad, both ends inside
+    ``workspace`` and well conditioned (as :func:`random_poses`). Without ``length_mm`` the two
+    ends are independent; with it the nominal tool positions are exactly ``length_mm`` apart in a
+    random direction (a ball bar of that length)."""
+    rng = np.random.default_rng(rng)
+    ws = workspace or Workspace.default(robot)
+    if length_mm is None:
+        th = random_poses(robot, 2 * n, rng, ws, max_cond=max_cond)
+        return th[:n], th[n:]
+    L = float(length_mm)
+    if not (math.isfinite(L) and L > 0):
+        raise ParameterError(f"bar length: expected a positive number of mm, got {length_mm}")
+    nominal = robot.nominal()
+    out_a: list[NDArray] = []
+    out_b: list[NDArray] = []
+    have = 0
+    for _ in range(50):
+        m = max(4 * (n - have), 64)
+        A = ws.sample(rng, m)
+        u = rng.normal(size=(m, 3))
+        B = A + L * u / np.linalg.norm(u, axis=-1, keepdims=True)
+        inside = ws.contains(B)
+        ta, oka = _good_poses(nominal, A[inside], max_cond)
+        tb, okb = _good_poses(nominal, B[inside], max_cond)
+        ok = oka & okb
+        out_a.append(ta[ok])
+        out_b.append(tb[ok])
+        have += int(ok.sum())
+        if have >= n:
+            break
+    if have < n:
+        raise ParameterError(
+            f"too few well-conditioned pose pairs {L:g} mm apart fit in the workspace {ws} "
+            f"(found {have} of {n}); use a shorter bar or a larger workspace")
+    return np.concatenate(out_a)[:n], np.concatenate(out_b)[:n]
