@@ -69,14 +69,15 @@ _EPS = float(np.finfo(np.float64).eps)
 _SQRT3 = math.sqrt(3.0)
 
 BLOCK = 1024  # records per work unit of the drivers
-# The parameter-vector layout of the registry, as constant arrays the kernels compile in: for
-# each column of K, the effective quantity (index into parameters.QUANTITIES) it acts through
-# and its chain (0-2), or -1 for a robot-wide source (all three loops move).
+# The parameter-vector layout of the registry, passed to the kernels as arrays (not compiled in
+# as globals: numba's cache would keep a layout of another registry): for each column of K, the
+# effective quantity (index into parameters.QUANTITIES) it acts through and its chain (0-2), or
+# -1 for a robot-wide source (all three loops move).
 _COL_Q = np.array([QUANTITIES.index(q) for q, _ in REGISTRY.column_quantities()], dtype=np.int64)
 _COL_CHAIN = np.array([i if REGISTRY[n].per_chain else -1
                        for n in REGISTRY.names for i in range(REGISTRY[n].size)], dtype=np.int64)
 _NQ = len(QUANTITIES)
-_KREC = 3 * N_PARAMS  # one K record: 3 rows of N_PARAMS columns
+_KREC = 3 * N_PARAMS  # one K record: 3 rows of N_PARAMS columns (Python side only)
 #: Packed per-chain reason codes (3 bits each: ``c1 + 8 c2 + 64 c3``) of inverse_point and
 #: model_error, the flag model_error adds at a parallel singularity, and the packed codes of a
 #: pose in the other assembly mode (reason 4 on every chain).
@@ -808,7 +809,7 @@ def forward_point(t1, t2, t3, Q, out):
 
 # ---------------------------------------------------------------------------- error models
 @njit(**_OPTS)
-def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
+def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv, CQ, CC):
     """Closed-loop ``dT/de`` at the pose (T, theta) into ``K[ko : ko + 3 N_PARAMS]`` (row-major
     3 x N_PARAMS, columns as ``parameter_names()``); returns the singularity flag of
     ``_check_singular``.
@@ -864,11 +865,12 @@ def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
     inv[2, 0] = C / det
     inv[2, 1] = (b_ * g_ - a_ * h_) / det
     inv[2, 2] = (a_ * e_ - b_ * d_) / det
+    npar = CQ.size
     for q in range(3):
-        row = ko + N_PARAMS * q
-        for col in range(N_PARAMS):  # each source through its quantity (the registry)
-            k = _COL_Q[col]
-            i = _COL_CHAIN[col]
+        row = ko + npar * q
+        for col in range(npar):  # each source through its quantity (the registry)
+            k = CQ[col]
+            i = CC[col]
             if i >= 0:
                 K[row + col] = -(inv[q, i] * g[k, i])
             else:
@@ -877,7 +879,7 @@ def _jac_point(tx_, ty_, tz_, t1, t2, t3, Q, qo, K, ko, m, g, inv):
 
 
 @njit(**_OPTS)
-def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad, CQ, CC):
     ia, b0, nrec = _block_range(blk, nb, B)
     m = np.empty((3, 3))
     inv = np.empty((3, 3))
@@ -887,13 +889,13 @@ def _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
         ho = ia * hA + ib * hB
         o = ia * B + ib
         bad[o] = _jac_point(T[to], T[to + 1], T[to + 2], H[ho], H[ho + 1], H[ho + 2],
-                            Q, ia * qA + ib * qB, K, _KREC * o, m, g, inv)
+                            Q, ia * qA + ib * qB, K, 3 * CQ.size * o, m, g, inv, CQ, CC)
 
 
 @njit(**_OPTS)
-def _jac_run(blk0, blk1, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad):
+def _jac_run(blk0, blk1, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad, CQ, CC):
     for blk in range(blk0, blk1):
-        _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad)
+        _jac_block(blk, nb, T, tA, tB, H, hA, hB, Q, qA, qB, B, K, bad, CQ, CC)
 
 
 def parameter_jacobian(points, theta, table):
@@ -904,7 +906,7 @@ def parameter_jacobian(points, theta, table):
     bad = np.empty(n, dtype=np.bool_)
     if n:
         _run(_jac_run, n, A, B, (T, st[0][0], st[0][1], H, st[1][0], st[1][1], Q, st[2][0],
-                                 st[2][1], B, K, bad))
+                                 st[2][1], B, K, bad, _COL_Q, _COL_CHAIN))
     return K.reshape(out + (3, N_PARAMS)), bad.reshape(out)
 
 
@@ -1394,13 +1396,14 @@ def compensate_exact(points, nominal_table, actual_table, *, tol=1e-9, max_iter=
 
 # ---------------------------------------------------------------------------- paper coefficients
 @njit(**_OPTS)
-def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
+def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K, CQ, CC):
     """Eqs. (7), (9), (10), (12) per chain at the nominal pose (theta, theta2, theta3) into
     ``K (..., 3, N_PARAMS)``: the same entries as ``error_models._paper_coefficients``."""
     ia, b0, nrec = _block_range(blk, nb, B)
     for ib in range(b0, b0 + nrec):
         o = ia * B + ib
-        ko = _KREC * o
+        npar = CQ.size
+        ko = 3 * npar * o
         for i in range(3):
             q = ia * qA + ib * qB + i * NPAR
             ca = Q[q]
@@ -1421,22 +1424,22 @@ def _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
                  kr * ca - a * c1 * ca - c * c2 * c3 * ca + c * s3 * sa),  # alpha
                 (-a * s1 * ca, -a * c1, a * s1 * sa),  # dtheta
             )
-            for col in range(N_PARAMS):  # each per-chain source through its quantity
-                if _COL_CHAIN[col] == i:
-                    cq = cols[_COL_Q[col]]
+            for col in range(npar):  # each per-chain source through its quantity
+                if CC[col] == i:
+                    cq = cols[CQ[col]]
                     for r in range(3):
-                        K[ko + N_PARAMS * r + col] = cq[r]
-        for col in range(N_PARAMS):  # the tool offset moves the tool along -y (eq. 7)
-            if _COL_CHAIN[col] < 0:
+                        K[ko + npar * r + col] = cq[r]
+        for col in range(npar):  # the tool offset moves the tool along -y (eq. 7)
+            if CC[col] < 0:
                 K[ko + col] = 0.0
-                K[ko + N_PARAMS + col] = -1.0
-                K[ko + 2 * N_PARAMS + col] = 0.0
+                K[ko + npar + col] = -1.0
+                K[ko + 2 * npar + col] = 0.0
 
 
 @njit(**_OPTS)
-def _paper_run(blk0, blk1, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K):
+def _paper_run(blk0, blk1, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K, CQ, CC):
     for blk in range(blk0, blk1):
-        _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K)
+        _paper_block(blk, nb, T1, aA, aB, T2, bA, bB, T3, cA, cB, Q, qA, qB, B, K, CQ, CC)
 
 
 def paper_coefficients(theta, theta2, theta3, table):
@@ -1447,5 +1450,5 @@ def paper_coefficients(theta, theta2, theta3, table):
     K = np.empty(n * _KREC)
     if n:
         _run(_paper_run, n, A, B, (T1, st[0][0], st[0][1], T2, st[1][0], st[1][1], T3, st[2][0],
-                                   st[2][1], Q, st[3][0], st[3][1], B, K))
+                                   st[2][1], Q, st[3][0], st[3][1], B, K, _COL_Q, _COL_CHAIN))
     return K.reshape(out + (3, N_PARAMS))

@@ -25,7 +25,7 @@ Units inside the library are millimetres and radians; the TOML file spells units
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, make_dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -97,41 +97,28 @@ def _finite(name: str, value: Any) -> float:
     return v
 
 
-@dataclass(frozen=True)
-class ErrorParams:
-    """Error parameters of an actual robot, in the paper's notation (mm and rad).
-
-    Each per-chain field is a tuple of three floats (chains 1, 2, 3); the constructor also
-    accepts one number for all chains or any length-3 sequence. ``dd`` is one float.
-    """
-
-    dr1: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dr2: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    da: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dc: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dalpha: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dtheta: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    Re: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rho: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    dd: float = 0.0
+class _ErrorParamsMethods:
+    """The methods of :class:`ErrorParams` (its fields come from the registry)."""
 
     def __post_init__(self) -> None:
-        for name in PER_CHAIN_SOURCES:
-            object.__setattr__(self, name, _triple(name, getattr(self, name)))
-        object.__setattr__(self, "dd", _finite("dd", self.dd))
+        for src in REGISTRY:
+            v = getattr(self, src.name)
+            object.__setattr__(self, src.name,
+                               _triple(src.name, v) if src.per_chain else _finite(src.name, v))
 
     @classmethod
     def uniform(cls, value: float) -> "ErrorParams":
-        """Every source of every chain equal to ``value`` (mm or rad), ``dd = 0`` (Table 2)."""
-        return cls(**{name: value for name in PER_CHAIN_SOURCES})
+        """Every per-chain source of every chain equal to ``value`` (mm or rad), the robot-wide
+        ones 0 (Table 2)."""
+        return cls(**{name: value for name in REGISTRY.per_chain_names})
 
     @classmethod
     def from_vector(cls, vector: ArrayLike) -> "ErrorParams":
         """Inverse of :meth:`as_vector`: :data:`~deltacomp.parameters.N_PARAMS` values in the
         registry's order (per-chain sources, then ``dd``)."""
         v = np.asarray(vector, dtype=float)
-        if v.shape != (N_PARAMS,):
-            raise ParameterError(f"error vector: expected shape ({N_PARAMS},), got {v.shape}")
+        if v.shape != (REGISTRY.n_params,):
+            raise ParameterError(f"error vector: expected shape ({REGISTRY.n_params},), got {v.shape}")
         return cls(**{s.name: (v[REGISTRY.slice(s.name)] if s.per_chain
                                else float(v[REGISTRY.slice(s.name)][0])) for s in REGISTRY})
 
@@ -150,7 +137,25 @@ class ErrorParams:
 
     def scaled(self, factor: float) -> "ErrorParams":
         """All errors multiplied by ``factor``."""
-        return ErrorParams.from_vector(self.as_vector() * factor)
+        return type(self).from_vector(self.as_vector() * factor)
+
+
+# A frozen dataclass with one field per registered source (parameters.REGISTRY, including
+# sources of plugins loaded before this module), so that a source is declared in one place.
+ErrorParams = make_dataclass(
+    "ErrorParams",
+    [(s.name, tuple[float, float, float] if s.per_chain else float,
+      field(default=(0.0, 0.0, 0.0) if s.per_chain else 0.0)) for s in REGISTRY],
+    bases=(_ErrorParamsMethods,),
+    frozen=True,
+    namespace={"__module__": __name__, "__doc__": """Error parameters of an actual robot, in the paper's notation (mm and rad).
+
+    One field per source of :data:`deltacomp.parameters.REGISTRY` (the paper's: ``dr1, dr2,
+    da, dc, dalpha, dtheta, Re, rho`` per chain, ``dd`` for the robot). Each per-chain field is
+    a tuple of three floats (chains 1, 2, 3); the constructor also accepts one number for all
+    chains or any length-3 sequence. A robot-wide field is one float.
+    """},
+)
 
 
 def _alpha_deg_exact(alpha: tuple[float, float, float]) -> list[float] | None:
@@ -333,10 +338,9 @@ class DeltaRobot:
         else:
             geom["alpha_rad"] = list(self.alpha)
         errs: dict[str, Any] = {}
-        for name in PER_CHAIN_SOURCES:
-            vals = list(getattr(self.errors, name))
-            errs[f"{name}_{SOURCE_UNITS[name]}"] = vals[0] if vals[0] == vals[1] == vals[2] else vals
-        errs["dd_mm"] = self.errors.dd
+        for src in REGISTRY:  # the file key of every source carries its unit: da_mm, dd_mm
+            v = getattr(self.errors, src.name)
+            errs[src.key] = (v[0] if v[0] == v[1] == v[2] else list(v)) if src.per_chain else v
         return {"geometry": geom, "errors": errs}
 
     def to_toml_string(self) -> str:
@@ -371,7 +375,7 @@ class DeltaRobot:
         bad = set(geom) - set(_GEOMETRY_KEYS)
         if bad:
             raise fail(f"unknown key(s) in [geometry]: {sorted(bad)}; valid: {list(_GEOMETRY_KEYS)}")
-        err_keys = [f"{n}_{SOURCE_UNITS[n]}" for n in ERROR_SOURCES]
+        err_keys = [src.key for src in REGISTRY]
         bad = set(errs) - set(err_keys)
         if bad:
             raise fail(f"unknown key(s) in [errors]: {sorted(bad)}; valid: {err_keys}")
@@ -398,12 +402,10 @@ class DeltaRobot:
                     raise fail("[geometry] alpha_deg must be a list of 3 numbers")
                 kw["alpha"] = tuple(math.radians(v) for v in deg)
             ekw: dict[str, Any] = {}
-            for name in PER_CHAIN_SOURCES:
-                key = f"{name}_{SOURCE_UNITS[name]}"
-                if key in errs:
-                    ekw[name] = _triple(f"[errors] {key}", errs[key])
-            if "dd_mm" in errs:
-                ekw["dd"] = _finite("[errors] dd_mm", errs["dd_mm"])
+            for src in REGISTRY:
+                if src.key in errs:
+                    ekw[src.name] = (_triple if src.per_chain else _finite)(f"[errors] {src.key}",
+                                                                           errs[src.key])
             errors = ErrorParams(**ekw)
         except RobotFileError:
             raise

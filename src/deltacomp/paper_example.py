@@ -151,7 +151,7 @@ class PaperExample:
         Sample times and desired positions (the section 5 trajectory).
     theta_nominal : (n, 3) rad
         Nominal inverse (the uncompensated command).
-    coefficients : dict model -> (n, 3, 25)
+    coefficients : dict model -> (n, 3, N_PARAMS)
         Transfer coefficients, models ``paper`` and ``linear``.
     errors : dict model -> (n, 3) mm
         Position error of the uncompensated command under ``paper``, ``linear``, ``exact``.

@@ -9,11 +9,17 @@ source's slice and each column's name and unit, the file keys. The effect of a s
 kinematics is its quantity: the actual robot's chain has ``quantity + value``, and the linear
 model's column of a source is the loop constraint's derivative with respect to that quantity.
 
+A new source is one :func:`register_source` call in a plugin module (see there); the layout is
+fixed once the plugins are loaded, while deltacomp is imported.
+
 This module is at the bottom of the package (it imports nothing of deltacomp).
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.metadata
+import os
 from dataclasses import dataclass
 
 __all__ = [
@@ -22,6 +28,8 @@ __all__ = [
     "ParameterRegistry",
     "REGISTRY",
     "N_PARAMS",
+    "PLUGINS_ENV",
+    "register_source",
 ]
 
 #: The effective quantities of a robot that error sources change (fields of ChainArrays);
@@ -86,7 +94,11 @@ class ParameterRegistry:
             raise ValueError(f"duplicate source names in {names}")
         per = [s for s in sources if s.per_chain]
         one = [s for s in sources if not s.per_chain]
-        self.sources: tuple[ErrorSource, ...] = tuple(per + one)
+        self._set(tuple(per + one))
+        self.frozen = False
+
+    def _set(self, sources: tuple[ErrorSource, ...]) -> None:
+        self.sources: tuple[ErrorSource, ...] = sources
         self._by_name = {s.name: s for s in self.sources}
         self._slices: dict[str, slice] = {}
         k = 0
@@ -94,6 +106,20 @@ class ParameterRegistry:
             self._slices[s.name] = slice(k, k + s.size)
             k += s.size
         self.n_params = k
+
+    def register(self, source: ErrorSource) -> None:
+        """Add ``source`` (per-chain sources before the robot-wide ones). Only while deltacomp
+        is being imported, i.e. from a plugin (see :func:`register_source`)."""
+        if self.frozen:
+            raise RuntimeError(
+                f"source {source.name}: register sources from a plugin (the DELTACOMP_PLUGINS "
+                "environment variable or the 'deltacomp.sources' entry-point group); the "
+                "parameter layout is fixed once deltacomp is imported")
+        if source.name in self._by_name:
+            raise ValueError(f"source {source.name} is already registered")
+        per = [s for s in self.sources if s.per_chain] + ([source] if source.per_chain else [])
+        one = [s for s in self.sources if not s.per_chain] + ([] if source.per_chain else [source])
+        self._set(tuple(per + one))
 
     # ---------------------------------------------------------------- names
     @property
@@ -160,5 +186,33 @@ REGISTRY = ParameterRegistry((
     ErrorSource("rho", "mm", True, "c", "spherical clearance, as a driven-arm length (eq. 12)", 0.02),
     ErrorSource("dd", "mm", False, "D", "tool-offset error", 0.0),
 ))
+
+
+def register_source(source: ErrorSource) -> None:
+    """Add an error source to :data:`REGISTRY`: call it from a plugin module, which deltacomp
+    imports while it is imported itself (before any layout is derived), named in the
+    environment variable ``DELTACOMP_PLUGINS`` (comma-separated module names) or installed in
+    the ``deltacomp.sources`` entry-point group. A source is then everywhere: robot and
+    tolerance files (its key), the parameter vector, the exact and linear models, sensitivity,
+    tolerance sampling and calibration."""
+    REGISTRY.register(source)
+
+
+def _load_plugins() -> None:
+    names = [n.strip() for n in os.environ.get(PLUGINS_ENV, "").split(",") if n.strip()]
+    for name in names:
+        importlib.import_module(name)
+    try:
+        eps = importlib.metadata.entry_points(group="deltacomp.sources")
+    except Exception:  # a broken distribution's metadata must not stop deltacomp
+        eps = ()
+    for ep in eps:
+        ep.load()
+
+
+#: Environment variable naming plugin modules that register sources (``register_source``).
+PLUGINS_ENV = "DELTACOMP_PLUGINS"
+_load_plugins()
+REGISTRY.frozen = True
 #: Length of the parameter vector (25 for the paper's sources).
 N_PARAMS: int = REGISTRY.n_params

@@ -1,7 +1,7 @@
 """The identification model: parameter names, the full parameter vector, the prediction of the
 measurements and its analytic Jacobian.
 
-The full parameter vector is the 25 error parameters of :class:`~deltacomp.geometry.ErrorParams`
+The full parameter vector is the error parameters (the registry's N_PARAMS) of :class:`~deltacomp.geometry.ErrorParams`
 (in the order of :func:`parameter_candidates`), followed with an instrument frame by the six
 :data:`FRAME_NAMES`.
 
@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from ..error_models import parameter_jacobian, parameter_units
 from ..exceptions import ConvergenceError, ParameterError
 from ..geometry import PER_CHAIN_SOURCES, DeltaRobot, ErrorParams
+from ..parameters import N_PARAMS
 from ..kinematics import solve_forward
 from .frame import InstrumentFrame, _kabsch
 from .measurements import MeasurementError, Measurements
@@ -43,7 +44,7 @@ _ERROR_UNITS: tuple[str, ...] = tuple(parameter_units())
 
 
 def parameter_candidates(frame: bool = False) -> list[str]:
-    """The 25 error parameter names, plus :data:`FRAME_NAMES` with ``frame``."""
+    """The error parameter names (the registry's), plus :data:`FRAME_NAMES` with ``frame``."""
     return list(_ERROR_NAMES) + (list(FRAME_NAMES) if frame else [])
 
 
@@ -105,15 +106,15 @@ class _Model:
         self.n_dist = self.meas.n_distances
         self.w_pos = 1.0 / self.meas.sigma
         self.w_dist = 1.0 / self.meas.distance_sigma
-        self.n_full = 25 + (6 if self.frame_R0 is not None else 0)
+        self.n_full = N_PARAMS + (6 if self.frame_R0 is not None else 0)
 
     def robot_with(self, full: NDArray[np.float64]) -> DeltaRobot:
-        return self.robot.with_errors(ErrorParams.from_vector(full[:25]))
+        return self.robot.with_errors(ErrorParams.from_vector(full[:N_PARAMS]))
 
     def frame(self, full: NDArray[np.float64]) -> InstrumentFrame | None:
         if self.frame_R0 is None:
             return None
-        return InstrumentFrame(np.array(full[25:31]), self.frame_R0)
+        return InstrumentFrame(np.array(full[N_PARAMS:N_PARAMS + 6]), self.frame_R0)
 
     def tool(self, full: NDArray[np.float64]):
         """Tool positions and ``dT/de`` at every pose of the measurements."""
@@ -147,14 +148,14 @@ class _Model:
             return pred_p, dist
         Jpos = np.zeros((n, 3, self.n_full))
         if fr is not None:
-            Jpos[:, :, :25] = np.einsum("ij,njk->nik", fr.rotation, Jp)
-            Jpos[:, :, 25:] = fr.jacobian(Tp)
+            Jpos[:, :, :N_PARAMS] = np.einsum("ij,njk->nik", fr.rotation, Jp)
+            Jpos[:, :, N_PARAMS:] = fr.jacobian(Tp)
         else:
-            Jpos[:, :, :25] = Jp
+            Jpos[:, :, :N_PARAMS] = Jp
         Jdist = np.zeros((m, self.n_full))
         with np.errstate(invalid="ignore", divide="ignore"):
             u = diff / dist[:, None]
-        Jdist[:, :25] = np.einsum("nk,nkp->np", u, J[n : n + m] - J[n + m :])
+        Jdist[:, :N_PARAMS] = np.einsum("nk,nkp->np", u, J[n : n + m] - J[n + m :])
         return pred_p, dist, Jpos, Jdist
 
     def residuals(self, full: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -124,7 +124,7 @@ class CalibrationResult:
     frame : InstrumentFrame or None
         The identified instrument frame (``frame=True``).
     parameters : list of ParameterEstimate
-        Every candidate parameter (25, plus 6 with the frame).
+        Every candidate parameter (the registry's N_PARAMS, plus 6 with the frame).
     fitted : list of str
     covariance : ndarray, (len(fitted), len(fitted))
         Of the fitted parameters (mm, rad), from ``s^2 (J^T J)^-1`` on the inlier rows.

@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..error_models import inv3, parameter_jacobian
 from ..geometry import PER_CHAIN_SOURCES, DeltaRobot
 from ..kinematics import as_batch3, loop_vectors, solve_inverse
+from ..parameters import N_PARAMS
 from .spec import SourceTolerance, Tolerances
 
 __all__ = ["LinearPrediction", "linear_prediction"]
@@ -27,7 +28,7 @@ class LinearPrediction:
         Mean error (from the robot's own errors and the distributions' means).
     cov : ndarray, (M, 3, 3), mm^2
         Covariance of the error vector.
-    contributions : ndarray, (M, 3, 25), mm^2
+    contributions : ndarray, (M, 3, N_PARAMS), mm^2
         Variance of each direction caused by each input (the diagonal of ``cov`` split by
         source and chain, in parameter-vector order).
     """
@@ -47,7 +48,7 @@ class LinearPrediction:
         return np.sqrt(np.einsum("...ii->...", self.cov) + np.sum(self.mean**2, axis=-1))
 
     def shares(self) -> NDArray[np.float64]:
-        """Share of each input in the variance, pooled over points: ``(25, 4)`` for
+        """Share of each input in the variance, pooled over points: ``(N_PARAMS, 4)`` for
         x, y, z and the whole error vector (columns sum to 1 unless there is no variance)."""
         c = np.nansum(self.contributions, axis=0)  # (3, 25)
         tot = c.sum(axis=1)
@@ -71,7 +72,7 @@ def linear_prediction(robot: DeltaRobot, tol: Tolerances, points: ArrayLike) -> 
     res = solve_inverse(p, ch)
     res.raise_if_unreachable(p)
     K = parameter_jacobian(p, res.theta, ch, check=False)  # (M, 3, 25)
-    var = np.zeros(25)
+    var = np.zeros(N_PARAMS)
     mean_e = robot.errors.as_vector().copy()
     for g in tol.groups():
         t: SourceTolerance = getattr(tol, g.source)

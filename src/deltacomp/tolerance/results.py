@@ -65,13 +65,13 @@ class SourceShares:
     Attributes
     ----------
     names : list of str
-        The 25 inputs, ``'dr1_1' ... 'rho_3', 'dd'``.
-    mc : ndarray, (25, 4)
+        The inputs (the registry's vector), ``'dr1_1' ... 'rho_3', 'dd'``.
+    mc : ndarray, (N_PARAMS, 4)
         Monte Carlo first-order indices for x, y, z and the error vector (NaN for fixed inputs
         and when there are too few samples).
-    linear : ndarray, (25, 4)
+    linear : ndarray, (N_PARAMS, 4)
         The linear model's decomposition (exact for the linear model).
-    input_std : ndarray, (25,)
+    input_std : ndarray, (N_PARAMS,)
         Standard deviation of each input (mm or rad; per component for clearances).
     samples : int
         Robots the Monte Carlo indices were estimated from.

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..exceptions import DeltaCompError
 from ..geometry import DeltaRobot
 from ..kinematics import DEFAULT_MAX_AMPLIFICATION, as_batch3, solve_inverse
+from ..parameters import N_PARAMS
 from .chunk import (
     _SOBOL_BINS_PER_DIM,
     _amplification_radius,
@@ -224,8 +225,8 @@ def _sobol_kappa(t: SourceTolerance, chain: int, dims: int) -> float:
 
 
 def _finish_sobol(acc: _Accumulator, job: _Job) -> tuple[NDArray[np.float64], int]:
-    """First-order indices ``(25, 4)`` (x, y, z, error vector) pooled over the Sobol points."""
-    mc = np.full((25, 4), np.nan)
+    """First-order indices ``(N_PARAMS, 4)`` (x, y, z, error vector) pooled over the Sobol points."""
+    mc = np.full((N_PARAMS, 4), np.nan)
     sp = job.sobol_points
     n_all, mean_all, m2_all = (a[sp] for a in acc.sobol_mom)
     n = n_all[:, :3].astype(float)  # (S, 3)

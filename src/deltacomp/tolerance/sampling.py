@@ -13,8 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..exceptions import DeltaCompError, ParameterError
-from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, ChainArrays, DeltaRobot
+from ..geometry import ERROR_SOURCES, ChainArrays, DeltaRobot
 from ..kinematics import as_batch3
+from ..parameters import N_PARAMS, REGISTRY
 from .spec import SourceTolerance, Tolerances
 
 __all__ = ["BLOCK_SIZE", "RobotSample", "sample_robots", "sample_chains"]
@@ -31,7 +32,7 @@ class RobotSample:
 
     Attributes
     ----------
-    errors : ndarray, (n, 25)
+    errors : ndarray, (n, N_PARAMS)
         Error parameters of each robot (the robot's own errors plus the draws), in
         :meth:`ErrorParams.vector_names` order, mm and rad. Clearance-model sources are 0 here.
     base_shift : ndarray, (n, 3, 2), mm
@@ -51,20 +52,20 @@ class RobotSample:
 
 
 def _block_uniforms(seed: int, block: int, n: int) -> NDArray[np.float64]:
-    """The uniforms ``(n, 25, 3)`` in (0, 1) of sample block ``block``."""
+    """The uniforms ``(n, N_PARAMS, 3)`` in (0, 1) of sample block ``block``."""
     ss = np.random.SeedSequence(seed, spawn_key=(block,))
-    u = np.random.Generator(np.random.PCG64(ss)).random((n, 25, _DIMS_PER_GROUP))
+    u = np.random.Generator(np.random.PCG64(ss)).random((n, N_PARAMS, _DIMS_PER_GROUP))
     return np.maximum(u, 2.0**-60, out=u)
 
 
 def _sample_from_uniforms(tol: Tolerances, robot: DeltaRobot, u: NDArray[np.float64]) -> RobotSample:
     n = u.shape[0]
-    errors = np.broadcast_to(robot.errors.as_vector(), (n, 25)).copy()
+    errors = np.broadcast_to(robot.errors.as_vector(), (n, N_PARAMS)).copy()
     base = np.zeros((n, 3, 2))
     plat = np.zeros((n, 3, 3))
-    for k, s in enumerate(ERROR_SOURCES):
+    for s in ERROR_SOURCES:
         t: SourceTolerance = getattr(tol, s)
-        sl = slice(3 * k, 3 * k + 3) if s != "dd" else slice(24, 25)
+        sl = REGISTRY.slice(s)
         d = t.dims
         x = t.transform(u[:, sl, : max(d, 1)])
         if t.is_clearance:
@@ -107,15 +108,16 @@ def sample_chains(robot: DeltaRobot, sample: RobotSample, theta: ArrayLike | Non
     """
     e = sample.errors
     n = e.shape[0]
-    per = {s: e[:, 3 * k : 3 * k + 3] for k, s in enumerate(PER_CHAIN_SOURCES)}
     base, plat = sample.base_shift, sample.platform_shift
-    r1 = robot.r1 + per["dr1"] + base[..., 0]
-    r2 = robot.r2 + per["dr2"] + plat[..., 0]
-    a = robot.a + per["da"] + per["Re"]
-    c = robot.c + per["dc"] + per["rho"]
-    alpha = np.asarray(robot.alpha) + per["dalpha"]
-    dtheta = per["dtheta"]
-    D = robot.d + e[:, 24:25]
+    # each source adds to its quantity (the registry), as DeltaRobot.chains does
+    q: dict[str, Any] = {"r1": robot.r1, "r2": robot.r2, "a": robot.a, "c": robot.c,
+                         "alpha": np.asarray(robot.alpha), "dtheta": 0.0, "D": robot.d}
+    for src in REGISTRY:
+        q[src.quantity] = q[src.quantity] + e[:, REGISTRY.slice(src.name)]
+    r1 = q["r1"] + base[..., 0]
+    r2 = q["r2"] + plat[..., 0]
+    a, c, alpha, D = q["a"], q["c"], q["alpha"], q["D"]
+    dtheta = q["dtheta"] + np.zeros((n, 3))
     if np.any(base[..., 1]) or np.any(plat[..., 1]):
         D = D - base[..., 1] + plat[..., 1]
     f = [v[:, None, :] for v in (r1, r2, a, c, alpha, dtheta, D)]

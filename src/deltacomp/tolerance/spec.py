@@ -9,7 +9,7 @@ The file format, the distributions and the joint-clearance model are described i
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, make_dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from ..exceptions import ParameterError, RobotFileError
 from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot
+from ..parameters import N_PARAMS, REGISTRY
 
 __all__ = [
     "DISTRIBUTIONS",
@@ -45,7 +46,9 @@ CLEARANCE_POSITIONS = ("contact", "uniform")
 #: Keys of the ``[tolerances]`` table (the robot file's error keys).
 TOLERANCE_KEYS: tuple[str, ...] = tuple(f"{s}_{SOURCE_UNITS[s]}" for s in ERROR_SOURCES)
 _KEY_TO_SOURCE = {f"{s}_{SOURCE_UNITS[s]}": s for s in ERROR_SOURCES}
-_LENGTH_SOURCES = {"r1": ("dr1",), "r2": ("dr2",), "a": ("da", "Re"), "c": ("dc", "rho"), "d": ("dd",)}
+# the sources that change each length (the registry's quantities; D is the tool offset d)
+_LENGTH_SOURCES = {("d" if q == "D" else q): tuple(s.name for s in REGISTRY if s.quantity == q)
+                   for q in ("r1", "r2", "a", "c", "D")}
 
 
 def _values(name: str, value: Any, n: int, *, positive: bool) -> tuple[float, ...]:
@@ -152,7 +155,7 @@ class SourceTolerance:
 
     @property
     def n_chains(self) -> int:
-        return 1 if self.source == "dd" else 3
+        return REGISTRY[self.source].size
 
     @property
     def is_clearance(self) -> bool:
@@ -294,7 +297,7 @@ class InputGroup:
     chain : int
         1..3, or 0 for ``dd``.
     index : int
-        Position 0..24 of the group in :meth:`ErrorParams.vector_names` order (also the group's
+        Position of the group in :meth:`ErrorParams.vector_names` order (also the group's
         slot in the fixed uniform layout).
     dims : int
         Uniforms the group uses (0: fixed).
@@ -307,24 +310,8 @@ class InputGroup:
     dims: int
 
 
-@dataclass(frozen=True)
-class Tolerances:
-    """Tolerances of every error source (frozen); build with :meth:`from_toml` or directly.
-
-    Each field is a :class:`SourceTolerance`; the constructor also accepts a number ``h`` or a
-    list of three (uniform ``+-h``) or ``None`` (no error). Units are mm and rad.
-    """
-
-    dr1: SourceTolerance | Any = None
-    dr2: SourceTolerance | Any = None
-    da: SourceTolerance | Any = None
-    dc: SourceTolerance | Any = None
-    dalpha: SourceTolerance | Any = None
-    dtheta: SourceTolerance | Any = None
-    Re: SourceTolerance | Any = None
-    rho: SourceTolerance | Any = None
-    dd: SourceTolerance | Any = None
-    source_file: str = field(default="<dict>", compare=False)
+class _TolerancesMethods:
+    """The methods of :class:`Tolerances` (its fields come from the registry)."""
 
     def __post_init__(self) -> None:
         for s in ERROR_SOURCES:
@@ -368,17 +355,20 @@ class Tolerances:
 
     # ------------------------------------------------------------------ views
     def items(self) -> list[SourceTolerance]:
-        """The 9 source tolerances in :data:`ERROR_SOURCES` order."""
+        """The source tolerances in :data:`ERROR_SOURCES` order."""
         return [getattr(self, s) for s in ERROR_SOURCES]
 
     def groups(self) -> list[InputGroup]:
-        """All 25 inputs (source and chain), in parameter-vector order."""
+        """All inputs (source and chain), in parameter-vector order."""
         out = []
-        for k, s in enumerate(PER_CHAIN_SOURCES):
-            t = getattr(self, s)
-            for i in range(3):
-                out.append(InputGroup(f"{s}_{i + 1}", s, i + 1, 3 * k + i, t.dims))
-        out.append(InputGroup("dd", "dd", 0, 24, self.dd.dims))
+        for src in REGISTRY:
+            t = getattr(self, src.name)
+            start = REGISTRY.slice(src.name).start
+            if src.per_chain:
+                out += [InputGroup(f"{src.name}_{i + 1}", src.name, i + 1, start + i, t.dims)
+                        for i in range(3)]
+            else:
+                out.append(InputGroup(src.name, src.name, 0, start, t.dims))
         return out
 
     def has_clearance(self, source: str | None = None) -> bool:
@@ -386,8 +376,8 @@ class Tolerances:
         return any(getattr(self, s).is_clearance for s in srcs)
 
     def group_std(self) -> NDArray[np.float64]:
-        """Standard deviation of each of the 25 inputs (per component for clearances)."""
-        out = np.zeros(25)
+        """Standard deviation of each input (per component for clearances)."""
+        out = np.zeros(N_PARAMS)
         for g in self.groups():
             t = getattr(self, g.source)
             out[g.index] = t.std()[max(g.chain - 1, 0)]
@@ -479,10 +469,27 @@ class Tolerances:
         atomic_write_text(path, self.to_toml_string())
 
 
+# A frozen dataclass with one field per registered source (parameters.REGISTRY), then
+# ``source_file``: a source is declared in one place.
+Tolerances = make_dataclass(
+    "Tolerances",
+    [(src.name, "SourceTolerance | Any", field(default=None)) for src in REGISTRY]
+    + [("source_file", str, field(default="<dict>", compare=False))],
+    bases=(_TolerancesMethods,),
+    frozen=True,
+    namespace={"__module__": __name__, "__doc__": """Tolerances of every error source (frozen); build with :meth:`from_toml` or directly.
+
+    One field per source of :data:`deltacomp.parameters.REGISTRY`, each a
+    :class:`SourceTolerance`; the constructor also accepts a number ``h`` or a list of three
+    (uniform ``+-h``) or ``None`` (no error). Units are mm and rad.
+    """},
+)
+
+
 def _parse_source(s: str, key: str, val: Any) -> SourceTolerance:
     if not isinstance(val, dict):
         if isinstance(val, (list, tuple)) or (isinstance(val, (int, float)) and not isinstance(val, bool)):
-            return SourceTolerance(s, "uniform", half_width=_values(key, val, 1 if s == "dd" else 3,
+            return SourceTolerance(s, "uniform", half_width=_values(key, val, REGISTRY[s].size,
                                                                     positive=True))
         raise ParameterError(f"{key}: expected a number, a list of 3 numbers or a table with 'dist', "
                              f"got {val!r}")
