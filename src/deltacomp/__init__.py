@@ -25,6 +25,9 @@ from .geometry import (
     load_robot,
 )
 from .backends import available_backends, backend
+from . import families
+from .families import RobotFamily, get_family
+from .families.rotary import ROTARY, RotaryDelta
 from .kinematics import (
     Amplification,
     Conditioning,

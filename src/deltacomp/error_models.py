@@ -30,8 +30,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from .exceptions import DeltaCompError, SingularPoseError
 from .geometry import ChainArrays, DeltaRobot, ErrorParams
+from .families import RobotFamily
+from .families.rotary import ROTARY
 from .parameters import N_PARAMS, REGISTRY
-from .kinematics import as_batch3, elbow_tangents, loop_vectors, solve_forward, solve_inverse
+from .kinematics import as_batch3, loop_vectors, solve_forward, solve_inverse
 from .backends import kernels
 from .kinematics import param_table
 
@@ -92,43 +94,34 @@ def inv3(M: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float6
 
 
 def constraint_partials(
-    points: ArrayLike, theta: ArrayLike, chains: ChainArrays
+    points: ArrayLike, theta: ArrayLike, chains: ChainArrays, *, family: RobotFamily = ROTARY
 ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
     """Partial derivatives of the loop constraints at a pose.
 
     Returns
     -------
     u : ndarray, (..., 3 chains, 3 xyz), mm
-        Driven-arm vectors ``T - S_i``.
+        Driven-arm vectors ``T - S_i`` (``family.loop_vectors``).
     g : dict of str to ndarray (..., 3 chains)
-        ``df_i / ds_i`` for every per-chain source ``s`` (units mm^2/mm or mm^2/rad) and
-        ``'dd'`` (``df_i / d(dd)``, one column per chain that all move together).
+        ``df_i / ds_i`` for every source ``s`` of ``family.parameters`` (units mm^2/mm or
+        mm^2/rad): the derivative of its quantity (``family.quantity_partials``); for a
+        robot-wide source such as ``'dd'`` one column per chain that all move together.
     """
-    u = loop_vectors(points, theta, chains)
-    t = elbow_tangents(theta, chains)
-    th = as_batch3(theta, "theta") + chains.dtheta
-    ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
-    ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
-    radial = ux * ca - uz * sa  # u . (cos a, 0, -sin a)
-    xl = chains.r1 - chains.r2 + chains.a * np.cos(th)
-    # df_i / d(quantity) of every effective quantity (parameters.QUANTITIES) ...
-    gq = {
-        "r1": -2.0 * radial,
-        "r2": 2.0 * radial,
-        "a": -2.0 * (radial * np.cos(th) - uy * np.sin(th)),  # -2 u . dS/da
-        "c": -2.0 * np.broadcast_to(chains.c, radial.shape),
-        "alpha": -2.0 * (ux * (-xl * sa) + uz * (-xl * ca)),
-        "dtheta": -2.0 * np.einsum("...ik,...ik->...i", u, t),
-        "D": 2.0 * uy,
-    }
-    # ... and each source acts through its quantity (the registry)
-    return u, {src.name: gq[src.quantity] for src in REGISTRY}
+    u = family.loop_vectors(points, theta, chains)
+    gq = family.quantity_partials(points, theta, chains)
+    # each source acts through its quantity (the registry)
+    return u, {src.name: gq[src.quantity] for src in family.parameters}
 
 
 def parameter_jacobian(
-    points: ArrayLike, theta: ArrayLike, chains: ChainArrays, *, check: bool = True
+    points: ArrayLike, theta: ArrayLike, chains: ChainArrays, *, check: bool = True,
+    family: RobotFamily = ROTARY,
 ) -> NDArray[np.float64]:
-    """``dT / de`` of the closed loop at the pose ``(points, theta)``: shape ``(..., 3, N_PARAMS)``.
+    """``dT / de`` of the closed loop at the pose ``(points, theta)``: shape ``(..., 3, n)``
+    for the ``n`` parameters of ``family.parameters`` (N_PARAMS for the rotary family).
+
+    Generic over the family: ``J_P = 2 u`` from its loop vectors, each source's column from the
+    derivative of its quantity; the rotary family runs the compiled kernel where available.
 
     Columns follow :func:`parameter_names`. ``points`` must be the tool position that
     ``theta`` reaches on the robot ``chains`` (the derivative is taken there).
@@ -138,20 +131,21 @@ def parameter_jacobian(
     SingularPoseError
         Where the driven arms are (numerically) coplanar, ``J_P`` is singular.
     """
-    fast = kernels()
+    fast = kernels() if family is ROTARY else None
     if fast is not None:  # compiled kernel; the reference below raises the singular-pose error
         K, bad = fast.parameter_jacobian(as_batch3(points, "points"), as_batch3(theta, "theta"),
                                          param_table(chains))
         if not (check and bad.any()):
             return K
-    u, g = constraint_partials(points, theta, chains)
+    u, g = constraint_partials(points, theta, chains, family=family)
     Jinv, det = inv3(2.0 * u)
     if check:
         _check_singular(u, det)
     with np.errstate(invalid="ignore"):
         # a per-chain source: one column per chain; a robot-wide one moves all three loops
         cols = [-(Jinv * g[s.name][..., None, :]) if s.per_chain
-                else -np.einsum("...ij,...j->...i", Jinv, g[s.name])[..., None] for s in REGISTRY]
+                else -np.einsum("...ij,...j->...i", Jinv, g[s.name])[..., None]
+                for s in family.parameters]
     return np.concatenate(cols, axis=-1)
 
 

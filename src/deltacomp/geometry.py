@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import kinematics as _kin
+from .families import get_family
 from ._chains import ChainArrays, param_table
 from .exceptions import ParameterError, RobotFileError
 from .parameters import N_PARAMS, REGISTRY
@@ -296,6 +297,11 @@ class DeltaRobot:
         return param_table(self.chains(nominal=True)).reshape(-1)
 
     # ------------------------------------------------------------------ kinematics
+    @property
+    def family(self):
+        """Its :class:`~deltacomp.families.RobotFamily`: the rotary Delta."""
+        return get_family("rotary")
+
     def solve_inverse(self, points: ArrayLike, *, branch: str = "outward"):
         """Full inverse kinematics; see :func:`deltacomp.kinematics.solve_inverse`."""
         return _kin.robot_solve_inverse(self, points, branch)

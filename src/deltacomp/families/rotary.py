@@ -1,0 +1,78 @@
+"""The rotary Delta of Shang et al. (the paper's robot) as a :class:`~deltacomp.families.RobotFamily`.
+
+Its robot class is :class:`deltacomp.geometry.DeltaRobot`, its kinematics
+:mod:`deltacomp.kinematics` (NumPy reference and compiled kernels), its sources the paper's nine
+(:data:`deltacomp.parameters.REGISTRY`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .. import kinematics as kin
+from .._chains import ChainArrays
+from ..parameters import REGISTRY
+from . import register_family
+
+__all__ = ["RotaryDelta", "ROTARY"]
+
+
+class RotaryDelta:
+    """The rotary Delta: three driven arms of length ``c`` hung from elbows at ``a`` from the
+    base joints (Table 1); the driving variables are the arm angles."""
+
+    name = "rotary"
+    parameters = REGISTRY
+    inverse_reasons = kin.REASONS
+    forward_reasons = kin.FORWARD_REASONS
+
+    def chains(self, robot: Any, *, nominal: bool = False) -> ChainArrays:
+        return robot.chains(nominal=nominal)
+
+    def solve_inverse(self, points: ArrayLike, chains: ChainArrays, *, branch: str = "outward"):
+        return kin.solve_inverse(points, chains, branch=branch)
+
+    def solve_forward(self, theta: ArrayLike, chains: ChainArrays):
+        return kin.solve_forward(theta, chains)
+
+    def loop_vectors(self, points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> NDArray:
+        return kin.loop_vectors(points, theta, chains)
+
+    def quantity_partials(self, points: ArrayLike, theta: ArrayLike,
+                          chains: ChainArrays) -> dict[str, NDArray[np.float64]]:
+        """``df_i / dq`` of ``f_i = |T - S_i|^2 - c_i^2`` for ``q`` in r1, r2, a, c, alpha,
+        dtheta (per chain) and D (mm^2/mm, mm^2/rad), at the pose ``(points, theta)``."""
+        u = kin.loop_vectors(points, theta, chains)
+        t = kin.elbow_tangents(theta, chains)
+        th = kin.as_batch3(theta, "theta") + chains.dtheta
+        ca, sa = np.cos(chains.alpha), np.sin(chains.alpha)
+        ux, uy, uz = u[..., 0], u[..., 1], u[..., 2]
+        radial = ux * ca - uz * sa  # u . (cos a, 0, -sin a)
+        xl = chains.r1 - chains.r2 + chains.a * np.cos(th)
+        return {
+            "r1": -2.0 * radial,
+            "r2": 2.0 * radial,
+            "a": -2.0 * (radial * np.cos(th) - uy * np.sin(th)),  # -2 u . dS/da
+            "c": -2.0 * np.broadcast_to(chains.c, radial.shape),
+            "alpha": -2.0 * (ux * (-xl * sa) + uz * (-xl * ca)),
+            "dtheta": -2.0 * np.einsum("...ik,...ik->...i", u, t),
+            "D": 2.0 * uy,
+        }
+
+    def amplification(self, points: ArrayLike, theta: ArrayLike, chains: ChainArrays):
+        return kin.amplification(points, theta, chains)
+
+    def plot_frame(self, robot: Any, point: ArrayLike = (0.0, -500.0, 0.0), ax=None):
+        from .rotary_frame import plot_frame
+
+        return plot_frame(robot, point, ax=ax)
+
+    def __repr__(self) -> str:
+        return "RotaryDelta()"
+
+
+#: The registered rotary family.
+ROTARY = register_family(RotaryDelta())
