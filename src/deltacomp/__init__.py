@@ -2,7 +2,7 @@
 
 The model and the numerical example are those of Shang et al., "Research on the Motion Error
 Analysis and Compensation Strategy of the Delta Robot", Mathematics 2019, 7(5), 411. Lengths are in
-mm and angles in rad throughout the library.
+mm and angles in rad throughout the library. ``ARCHITECTURE.md`` is the map of the package.
 """
 
 from .exceptions import (
@@ -15,16 +15,10 @@ from .exceptions import (
     SingularPoseError,
     UnreachableError,
 )
-from .geometry import (
-    BUILTIN_ROBOTS,
-    ERROR_SOURCES,
-    PER_CHAIN_SOURCES,
-    ChainArrays,
-    DeltaRobot,
-    ErrorParams,
-    load_robot,
-)
-from .backends import available_backends, backend
+from .parameters import N_PARAMS, REGISTRY, ErrorSource, ParameterRegistry
+from .backends import BackendState, available_backends, backend
+from ._chains import ChainArrays
+from .geometry import BUILTIN_ROBOTS, ERROR_SOURCES, PER_CHAIN_SOURCES, DeltaRobot, ErrorParams, load_robot
 from . import families
 from .families import RobotFamily, get_family
 from .families.rotary import ROTARY, RotaryDelta
@@ -40,7 +34,7 @@ from .kinematics import (
     solve_inverse,
 )
 from .error_models import MODELS, parameter_jacobian, parameter_names, position_error, transfer_coefficients
-from .trajectory import paper_trajectory, paper_times
+from .trajectory import paper_times, paper_trajectory
 from .sensitivity import (
     ClearanceWorstCase,
     ModelGap,
@@ -59,94 +53,74 @@ from .compensation import (
     fit_errors,
     published_paper_fit,
 )
-from .tolerance import MonteCarloResult, SourceTolerance, Tolerances, load_tolerances, run_monte_carlo
-from .workspace import GridSpec, accuracy_map, workspace_map
+from .tolerance import (
+    LinearPrediction,
+    MonteCarloResult,
+    Reliability,
+    RobotSample,
+    SourceShares,
+    SourceTolerance,
+    Tolerances,
+    load_tolerances,
+    run_monte_carlo,
+)
+from .workspace import AccuracyMap, GridSpec, WorkspaceMap, accuracy_map, workspace_map
 from .calibration import (
     CalibrationResult,
+    Dependency,
     Identifiability,
+    InstrumentFrame,
     MeasurementError,
     Measurements,
+    Outlier,
     PairPlan,
+    ParameterEstimate,
     PosePlan,
+    ResidualStats,
+    SimulatedMeasurements,
+    Workspace,
     calibrate,
     identifiability,
     plan_pairs,
     plan_poses,
     read_measurements,
 )
-from .errormap import ErrorMap, build_error_map, compare_with_model
+from .errormap import CompensationComparison, ErrorMap, ErrorMapCompensation, build_error_map, compare_with_model
+from .paper_example import PaperExample
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "BUILTIN_ROBOTS",
-    "ERROR_SOURCES",
-    "PER_CHAIN_SOURCES",
-    "MODELS",
-    "ChainArrays",
+    # errors
+    "DeltaCompError", "ShapeError", "ParameterError", "RobotFileError", "InputFileError",
+    "UnreachableError", "SingularPoseError", "ConvergenceError",
+    # parameters, backends, robot families
+    "ErrorSource", "ParameterRegistry", "REGISTRY", "N_PARAMS", "ERROR_SOURCES", "PER_CHAIN_SOURCES",
+    "backend", "available_backends", "BackendState",
+    "RobotFamily", "RotaryDelta", "ROTARY", "families", "get_family",
+    # robots
+    "DeltaRobot", "ErrorParams", "ChainArrays", "BUILTIN_ROBOTS", "load_robot",
+    # kinematics
+    "solve_inverse", "solve_forward", "InverseResult", "ForwardResult", "dh_chain",
+    "conditioning", "Conditioning", "amplification", "Amplification",
+    "paper_trajectory", "paper_times",
+    # error models and sensitivity
+    "MODELS", "position_error", "transfer_coefficients", "parameter_jacobian", "parameter_names",
+    "rank_sources", "SourceRanking", "compare_models", "ModelGap", "clearance_worst_case",
     "ClearanceWorstCase",
-    "Amplification",
-    "Conditioning",
-    "ConvergenceError",
-    "DeltaCompError",
-    "DeltaRobot",
-    "ErrorParams",
-    "ForwardResult",
-    "InputFileError",
-    "InverseResult",
-    "ModelGap",
-    "ParameterError",
-    "RobotFileError",
-    "ShapeError",
-    "SingularPoseError",
-    "SourceRanking",
-    "UnreachableError",
-    "clearance_worst_case",
-    "compare_models",
-    "GridSpec",
-    "MonteCarloResult",
-    "SourceTolerance",
-    "Tolerances",
-    "accuracy_map",
-    "load_tolerances",
-    "run_monte_carlo",
-    "workspace_map",
-    "amplification",
-    "available_backends",
-    "backend",
-    "conditioning",
-    "dh_chain",
-    "load_robot",
-    "paper_times",
-    "paper_trajectory",
-    "parameter_jacobian",
-    "parameter_names",
-    "position_error",
-    "rank_sources",
-    "solve_forward",
-    "solve_inverse",
-    "transfer_coefficients",
-    "PREDICTORS",
-    "CompensationResult",
-    "ErrorFit",
-    "FitBasis",
-    "compensate",
-    "compensate_with_fit",
-    "fit_errors",
-    "published_paper_fit",
-    # calibration (issue 5)
-    "CalibrationResult",
-    "ErrorMap",
-    "Identifiability",
-    "MeasurementError",
-    "Measurements",
-    "PairPlan",
-    "PosePlan",
-    "build_error_map",
-    "calibrate",
-    "compare_with_model",
-    "identifiability",
-    "plan_pairs",
-    "plan_poses",
-    "read_measurements",
+    # compensation
+    "PREDICTORS", "compensate", "CompensationResult", "fit_errors", "ErrorFit", "FitBasis",
+    "compensate_with_fit", "published_paper_fit",
+    # tolerance analysis and workspace maps
+    "Tolerances", "SourceTolerance", "load_tolerances", "run_monte_carlo", "MonteCarloResult",
+    "Reliability", "SourceShares", "LinearPrediction", "RobotSample",
+    "GridSpec", "workspace_map", "WorkspaceMap", "accuracy_map", "AccuracyMap",
+    # calibration and error maps
+    "Measurements", "MeasurementError", "read_measurements", "InstrumentFrame", "calibrate",
+    "CalibrationResult", "ParameterEstimate", "ResidualStats", "Outlier", "identifiability",
+    "Identifiability", "Dependency", "Workspace", "plan_poses", "PosePlan", "plan_pairs",
+    "PairPlan", "SimulatedMeasurements", "build_error_map", "ErrorMap", "ErrorMapCompensation",
+    "compare_with_model", "CompensationComparison",
+    # the paper's example
+    "PaperExample",
 ]

@@ -29,7 +29,7 @@ def save_figure(fig, path: str | Path, *, svg: bool = True) -> list[Path]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Error-model figures (issue 3): transfer coefficients (paper Figs. 6, 7), total error (Fig. 8)
+# Error-model figures: transfer coefficients (paper Figs. 6, 7), total error (Fig. 8)
 # ---------------------------------------------------------------------------------------------
 
 _MODEL_STYLES = ("-", "--", ":", "-.")
@@ -145,7 +145,7 @@ def plot_total_error(t: ArrayLike, errors: dict, *, fits: dict | None = None, fi
 
 
 # ---------------------------------------------------------------------------------------------
-# Compensation figures (issue 4): driving angle (paper Fig. 9), displacement (Fig. 10),
+# Compensation figures: driving angle (paper Fig. 9), displacement (Fig. 10),
 # 3-D trajectory (Fig. 11) before and after compensation
 # ---------------------------------------------------------------------------------------------
 
@@ -570,7 +570,7 @@ def plot_amplification_map(wmap, *, slice_index: int = 0, ax=None):
     return fig
 
 
-# --------------------------------------------------------------------------- calibration (issue 5)
+# --------------------------------------------------------------------------- calibration
 def plot_calibration(result, fig=None):
     """Residuals of a :class:`~deltacomp.calibration.CalibrationResult` before and after the fit,
     per measurement row (log scale, outliers circled), and the singular values of the scaled
