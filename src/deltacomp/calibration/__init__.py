@@ -4,9 +4,11 @@ A user measures the tool of the real robot (laser tracker, CMM, ball bar) at com
 angles and wants the :class:`~deltacomp.geometry.ErrorParams` that explain the measurements, so that
 ``deltacomp compensate --robot CALIBRATED.toml`` can correct the angles. This package
 
-* reads and validates measurements (:func:`read_measurements`, :class:`Measurements`): 3-D tool
-  positions ``theta1_deg,theta2_deg,theta3_deg,x_mm,y_mm,z_mm[,sigma_mm]`` and distances between
-  the tool positions of two poses ``thetaA1_deg..thetaA3_deg,thetaB1_deg..thetaB3_deg,
+* reads and validates measurements (:func:`read_measurements`, :class:`Measurements`) of every
+  registered measurement kind (:class:`MeasurementKind`, :data:`MEASUREMENT_KINDS`,
+  :func:`register_measurement_kind`), built in: 3-D tool positions
+  ``theta1_deg,theta2_deg,theta3_deg,x_mm,y_mm,z_mm[,sigma_mm]`` and distances between the tool
+  positions of two poses ``thetaA1_deg..thetaA3_deg,thetaB1_deg..thetaB3_deg,
   distance_mm[,sigma_mm]``;
 * computes what the measurements can identify (:func:`identifiability`): the SVD of the
   column-scaled identification Jacobian, its numerical rank and condition number, and every
@@ -18,12 +20,18 @@ angles and wants the :class:`~deltacomp.geometry.ErrorParams` that explain the m
   instrument's frame and the robot's (6 parameters), bounds, and a robust loss whose outlier rows
   are named; standard errors come from the Jacobian and the residual variance;
 * plans well-conditioned measurement poses (:func:`plan_poses`, :func:`plan_pairs`) and simulates
-  measurements (:func:`simulate_positions`, :func:`simulate_distances`) for tests and examples.
+  measurements (:func:`simulate_positions`, :func:`simulate_distances`,
+  :func:`simulate_measurements` for any kind) for tests and examples.
 
 Every public name is importable from ``deltacomp.calibration`` itself; the modules are
 
-* :mod:`~deltacomp.calibration.measurements` -- :class:`Measurements`, reading and validating
-  measurement files, row labels and the messages that name rows;
+* :mod:`~deltacomp.calibration.kinds` -- the measurement kinds: :class:`MeasurementKind` (what
+  a kind of row is: columns, equations per row, parsing and checks, prediction and analytic
+  Jacobian, labels, whether it sees the instrument frame), :class:`MeasurementRows` (the rows of
+  one kind), the registry; one module per kind (``position``, ``distance``);
+* :mod:`~deltacomp.calibration.measurements` -- :class:`Measurements` (the rows of every kind,
+  block by block), reading and validating measurement files (kind by header), row labels and the
+  messages that name rows;
 * :mod:`~deltacomp.calibration.frame` -- :class:`InstrumentFrame` (robot to instrument frame) and
   its first estimate from point pairs (Kabsch);
 * :mod:`~deltacomp.calibration.model` -- parameter names (:func:`resolve_names`), the full
@@ -39,12 +47,12 @@ Every public name is importable from ``deltacomp.calibration`` itself; the modul
   :func:`random_pairs` (well-conditioned random poses);
 * :mod:`~deltacomp.calibration.plan` -- :func:`plan_poses`, :func:`plan_pairs` (D- or E-optimal
   measurement plans);
-* :mod:`~deltacomp.calibration.simulate` -- :func:`simulate_positions`,
-  :func:`simulate_distances` (synthetic measurements);
+* :mod:`~deltacomp.calibration.simulate` -- :func:`simulate_measurements`,
+  :func:`simulate_positions`, :func:`simulate_distances` (synthetic measurements);
 * ``_json`` -- the JSON helper of the reports.
 
-The imports form a DAG: ``measurements``, ``frame``, ``poses`` and ``_json`` import no other
-module of the package; ``model`` imports ``measurements`` and ``frame``; ``identify`` imports
+The imports form a DAG: ``kinds``, ``frame``, ``poses`` and ``_json`` import no other module of
+the package; ``measurements`` imports ``kinds``; ``model`` imports ``measurements`` and ``frame``; ``identify`` imports
 ``model``; ``results`` imports ``identify``; ``fit``, ``plan`` and ``simulate`` sit on top.
 """
 
@@ -53,6 +61,15 @@ from __future__ import annotations
 from .fit import LOSSES, calibrate
 from .frame import InstrumentFrame
 from .identify import Dependency, Identifiability, identifiability
+from .kinds import (
+    MEASUREMENT_KINDS,
+    DistanceKind,
+    MeasurementKind,
+    MeasurementRows,
+    PositionKind,
+    measurement_kind,
+    register_measurement_kind,
+)
 from .measurements import (
     DISTANCE_COLUMNS,
     POSITION_COLUMNS,
@@ -65,7 +82,7 @@ from .model import FRAME_NAMES, parameter_candidates, parameter_unit, resolve_na
 from .plan import PairPlan, PosePlan, plan_pairs, plan_poses
 from .poses import Workspace, random_pairs, random_poses
 from .results import CalibrationResult, Outlier, ParameterEstimate, ResidualStats
-from .simulate import SimulatedMeasurements, simulate_distances, simulate_positions
+from .simulate import SimulatedMeasurements, simulate_distances, simulate_measurements, simulate_positions
 
 __all__ = [
     "POSITION_COLUMNS",
@@ -74,6 +91,13 @@ __all__ = [
     "LOSSES",
     "MeasurementError",
     "Measurements",
+    "MeasurementKind",
+    "MeasurementRows",
+    "PositionKind",
+    "DistanceKind",
+    "MEASUREMENT_KINDS",
+    "register_measurement_kind",
+    "measurement_kind",
     "read_measurements",
     "measurements_from_table",
     "parameter_candidates",
@@ -98,6 +122,7 @@ __all__ = [
     "SimulatedMeasurements",
     "simulate_positions",
     "simulate_distances",
+    "simulate_measurements",
 ]
 
 # Not in __all__, importable from here as they were from the former single module: the column

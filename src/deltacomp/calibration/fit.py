@@ -13,10 +13,11 @@ from numpy.typing import NDArray
 
 from ..exceptions import ConvergenceError, ParameterError, UnreachableError
 from ..geometry import DeltaRobot
-from ..kinematics import FORWARD_REASONS, conditioning, describe_chain_reasons, solve_forward, solve_inverse
+from ..kinematics import FORWARD_REASONS, pose_conditioning, solve_forward, solve_inverse
 from .frame import _kabsch
 from .identify import Identifiability, _analyse, _what, identifiability
-from .measurements import MeasurementError, Measurements, _raise_rows
+from .kinds import MEASUREMENT_KINDS
+from .measurements import MeasurementError, Measurements, _and, _raise_block, _raise_rows
 from .model import _make_model, _Model, _start_vector, parameter_candidates, parameter_unit, resolve_names
 from .poses import random_poses
 from .results import CalibrationResult, Outlier, ParameterEstimate, ResidualStats
@@ -29,71 +30,61 @@ LOSSES: tuple[str, ...] = ("linear", "soft_l1", "huber")
 
 def _validate(robot: DeltaRobot, meas: Measurements, frame: bool, max_deviation_mm: float | None,
               angle_tol_rad: float = 1e-6) -> None:
-    """Row checks on the start robot: angles in its range, positions reachable, no gross
-    deviation. Raises naming the rows (nothing is fitted before every row passes)."""
-    n, m = meas.n_positions, meas.n_distances
-    th = meas.all_theta  # positions, then A poses, then B poses
+    """Row checks on the start robot: angles in its range, poses reachable and on the working
+    branch, the kinds' own checks (position rows reachable), no gross deviation. Raises naming the
+    rows (nothing is fitted before every row passes)."""
+    th = meas.all_theta  # block by block, pose by pose
+    blocks = meas.rows
+    slices = meas.pose_slices()
 
-    def per_row(mask: NDArray[np.bool_]) -> tuple[NDArray, NDArray]:
-        return mask[:n], mask[n : n + m] | mask[n + m :]
+    def per_row(mask: NDArray[np.bool_]) -> list[NDArray[np.bool_]]:
+        """A mask over the poses as one over each block's rows (any of its poses)."""
+        return [mask[sl].reshape(b.kind.n_poses, len(b)).any(axis=0) for b, sl in zip(blocks, slices)]
 
-    def deg(t: NDArray) -> str:
-        return ", ".join(f"{v:.6g}" for v in np.degrees(t))
-
-    def detail_p(extra=None):
-        return lambda r: f"theta ({deg(th[r])}) deg" + (f": {extra(r)}" if extra else "")
-
-    def detail_d(r: int) -> str:
-        return f"thetaA ({deg(th[n + r])}) deg, thetaB ({deg(th[n + m + r])}) deg"
+    def poses(extra=None) -> list:
+        """Each block's rows described by their poses (and, for a row of one pose, ``extra`` of
+        the pose's index in ``th``)."""
+        def describe(b, sl):
+            one = extra is not None and b.kind.n_poses == 1
+            return lambda r: b.kind.describe_poses(b.theta[:, r]) + (f": {extra(sl.start + r)}" if one else "")
+        return [describe(b, sl) for b, sl in zip(blocks, slices)]
 
     what = "start" if not robot.is_nominal else "nominal"
-    bp, bd = per_row((np.abs(th) > math.pi).any(axis=-1))
-    _raise_rows(MeasurementError, "row(s) with a driving angle outside -180..180 deg", bp, bd, meas,
-                detail_p(), detail_d, hint="(angles in degrees; check the units)")
+    _raise_rows(MeasurementError, "row(s) with a driving angle outside -180..180 deg", meas,
+                per_row((np.abs(th) > math.pi).any(axis=-1)), poses(), hint="(angles in degrees; check the units)")
     chains = robot.chains()
     fw = solve_forward(th, chains)
-    bp, bd = per_row(~fw.reachable)
     _raise_rows(
         UnreachableError,
         f"row(s) with driving angles outside the robot's range (no forward solution on the {what} robot)",
-        bp, bd, meas, detail_p(lambda r: FORWARD_REASONS[int(fw.reason[r])]), detail_d,
+        meas, per_row(~fw.reachable), poses(lambda i: FORWARD_REASONS[int(fw.reason[i])]),
     )
     inv = solve_inverse(fw.points, chains)
     dth = np.abs(np.angle(np.exp(1j * (inv.theta - th))))
     off_branch = ~(np.nan_to_num(dth, nan=np.inf) <= angle_tol_rad).all(-1)
-    cond = conditioning(fw.points, th, chains)
+    cond = pose_conditioning(fw.points, th, chains)
     singular = ~(cond.parallel > 1e-3) | ~(cond.serial > 1e-3)
-    bp, bd = per_row(off_branch | singular)
     _raise_rows(
         UnreachableError,
         f"row(s) with driving angles outside the {what} robot's working range (a pose off the "
         "elbow-outward branch, or a singular pose)",
-        bp, bd, meas, detail_p(), detail_d,
+        meas, per_row(off_branch | singular), poses(),
     )
-    T = fw.points
-    pts = meas.points
-    if frame:
-        pts = _kabsch(T[:n], pts).inverse_apply(pts)
-    if n:
-        res = solve_inverse(pts, chains)
-        _raise_rows(
-            UnreachableError,
-            "position row(s) that no pose of the robot can reach"
-            + (" (after aligning the instrument frame)" if frame else ""),
-            ~res.reachable, np.zeros(m, bool), meas,
-            lambda r: f"point ({', '.join(f'{v:.6g}' for v in meas.points[r])}) mm: "
-            + describe_chain_reasons(res.reason[r]),
-            hint="(positions in mm in the robot's frame" + ("" if frame else ", or use an instrument frame (--frame)") + ")",
-        )
+    tools = [fw.points[sl].reshape(b.kind.n_poses, len(b), 3) for b, sl in zip(blocks, slices)]
+    fr0 = None  # the first frame estimate: the rows that measure a tool position aligned by Kabsch
+    if frame and meas.n_frame_rows:
+        T_frame = np.concatenate([t[b.kind.frame_pose] for b, t in zip(blocks, tools) if b.kind.frame_pose is not None])
+        fr0 = _kabsch(T_frame, meas.frame_pairs()[1])
+    for i, (b, t) in enumerate(zip(blocks, tools)):
+        for check in b.kind.robot_checks(b, t, chains, fr0 if b.kind.sees_frame else None):
+            _raise_block(check.exc_type, check.what, meas, i, check.bad, check.detail, check.hint)
     limit = 0.25 * robot.a if max_deviation_mm is None else max_deviation_mm
-    dev_p = np.linalg.norm(T[:n] - pts, axis=-1)
-    dev_d = np.abs(np.linalg.norm(T[n : n + m] - T[n + m :], axis=-1) - meas.distance)
+    dev = [b.kind.deviation(b, t, fr0 if b.kind.sees_frame else None) for b, t in zip(blocks, tools)]
     _raise_rows(
         MeasurementError,
         f"row(s) more than {limit:.6g} mm from what the {what} robot predicts for the commanded "
         "angles (max_deviation_mm)",
-        dev_p > limit, dev_d > limit, meas,
-        lambda r: f"{dev_p[r]:.6g} mm off", lambda r: f"{dev_d[r]:.6g} mm off",
+        meas, [d > limit for d in dev], [lambda r, d=d: f"{d[r]:.6g} mm off" for d in dev],
         hint="(wrong units, swapped columns, a row of another pose"
         + ("" if frame else ", or an unaligned instrument frame: use --frame") + ")",
     )
@@ -115,12 +106,15 @@ def _studentized(model: _Model, full: NDArray, fidx: NDArray, r: NDArray, rtol: 
     return r / np.sqrt(np.maximum(1.0 - h, 1e-6))
 
 
-def _row_scores(r: NDArray[np.float64], n_pos: int, s: float) -> tuple[NDArray, NDArray]:
-    rp = r[: 3 * n_pos].reshape(n_pos, 3)
-    rd = r[3 * n_pos :]
-    if not s > 1e-150:  # noise-free fit: nothing is improbable
-        return np.zeros(n_pos), np.zeros(rd.size)
-    return np.sum(rp * rp, axis=-1) / s**2, rd * rd / s**2
+def _row_scores(r: NDArray[np.float64], meas: Measurements, s: float) -> list[NDArray[np.float64]]:
+    """Each row's sum of squared residuals ``r`` over ``s**2``, one array per block of rows."""
+    out, start = [], 0
+    for b in meas.rows:
+        k = b.kind.n_equations
+        rr = r[start : start + k * len(b)].reshape(len(b), k)
+        start += k * len(b)
+        out.append(np.sum(rr * rr, axis=-1) / s**2 if s > 1e-150 else np.zeros(len(b)))  # noise-free: 0
+    return out
 
 
 def _parse_bounds(bounds: Mapping[str, tuple[float, float]] | None, fitted: list[str]) -> tuple[NDArray, NDArray]:
@@ -142,23 +136,25 @@ def _parse_bounds(bounds: Mapping[str, tuple[float, float]] | None, fitted: list
 
 
 def _structural_rank(robot: DeltaRobot, meas: Measurements, frame: bool, cand: list[str], rtol: float) -> int:
-    """Rank of the identification problem for 40 generic poses of the kinds in ``meas`` (the
+    """Rank of the identification problem for 40 generic rows of each kind in ``meas`` (the
     number of parameters the measurements could identify with enough rows)."""
     rng = np.random.default_rng(12345)
-    th = random_poses(robot.nominal(), 80, rng)
-    generic = Measurements()
-    if meas.n_positions:
-        generic = generic.combined(Measurements.from_positions(th[:40], robot.forward(th[:40], unreachable="nan")))
-    if meas.n_distances:
-        generic = generic.combined(Measurements.from_distances(th[:40], th[40:], np.ones(40)))
-    return identifiability(robot, generic, cand, frame=frame, rtol=rtol).rank
+    n_poses = max([2] + [k.n_poses for k in meas.kinds])
+    th = random_poses(robot.nominal(), 40 * n_poses, rng)
+    generic = []
+    for kind in meas.kinds:
+        poses = [th[40 * j : 40 * (j + 1)] for j in range(kind.n_poses)]
+        generic.append(kind.rows(*poses, values=kind.observe(robot, *poses, unreachable="nan")))
+    return identifiability(robot, Measurements(rows=generic), cand, frame=frame, rtol=rtol).rank
 
 
 def _need_message(p: int, meas: Measurements) -> str:
+    kinds = list(MEASUREMENT_KINDS.values())
     return (
-        f"{p} parameters to fit need more than {p} equations (3 per position row, 1 per distance "
-        f"row): at least {p // 3 + 1} position rows, or {p + 1} distance rows; got "
-        f"{meas.n_positions} position and {meas.n_distances} distance rows = {meas.n_equations} equations"
+        f"{p} parameters to fit need more than {p} equations ("
+        + ", ".join(f"{k.n_equations} per {k.name} row" for k in kinds) + "): at least "
+        + ", or ".join(f"{p // k.n_equations + 1} {k.name} rows" for k in kinds) + "; got "
+        + _and([f"{meas.n_rows(k)} {k.name}" for k in kinds]) + f" rows = {meas.n_equations} equations"
     )
 
 
@@ -204,9 +200,7 @@ class _LeastSquares:
         return sol
 
 
-def _equations(rows_p: NDArray[np.bool_], rows_d: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """The equations of the selected position rows (3 each) and distance rows (1 each)."""
-    return np.concatenate([np.repeat(rows_p, 3), rows_d])
+
 
 
 def _base_parameters(robot: DeltaRobot, meas: Measurements, model: _Model, full0: NDArray[np.float64],
@@ -268,22 +262,22 @@ def _robust_passes(ls: _LeastSquares, x: NDArray, loss: str, f_scale: float | No
     return x, used_scale, converged, messages
 
 
-def _outlier_scores(model: _Model, full: NDArray, fidx: NDArray, n_pos: int, rtol: float,
-                    outlier_probability: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Chi-square scores of the position and distance rows at ``full`` (studentized residuals over
-    the noise level) and which rows exceed the ``1 - outlier_probability`` quantile:
-    ``sp, sd, out_p, out_d``."""
+def _outlier_scores(model: _Model, full: NDArray, fidx: NDArray, rtol: float,
+                    outlier_probability: float) -> tuple[list[NDArray], list[NDArray]]:
+    """Chi-square scores of the rows at ``full`` (studentized residuals over the noise level, one
+    array per block of rows) and which rows exceed the ``1 - outlier_probability`` quantile (with
+    as many degrees of freedom as a row has equations)."""
     from scipy.stats import chi2
 
+    meas = model.meas
     r_all = _studentized(model, full, fidx, model.residuals(full), rtol)
     # noise level: MAD first, then the RMS of the rows that are not grossly off (efficient)
-    sp, sd = _row_scores(r_all, n_pos, _robust_scale(r_all))
-    gross = np.concatenate([np.repeat(sp > chi2.ppf(1 - 1e-9, 3), 3), sd > chi2.ppf(1 - 1e-9, 1)])
+    scores = _row_scores(r_all, meas, _robust_scale(r_all))
+    gross = meas.equation_mask([sc > chi2.ppf(1 - 1e-9, b.kind.n_equations) for sc, b in zip(scores, meas.rows)])
     s_rob = float(np.sqrt(np.mean(r_all[~gross] ** 2))) if (~gross).any() else 0.0
-    sp, sd = _row_scores(r_all, n_pos, s_rob)
-    out_p = sp > chi2.ppf(1.0 - outlier_probability, 3)
-    out_d = sd > chi2.ppf(1.0 - outlier_probability, 1)
-    return sp, sd, out_p, out_d
+    scores = _row_scores(r_all, meas, s_rob)
+    out = [sc > chi2.ppf(1.0 - outlier_probability, b.kind.n_equations) for sc, b in zip(scores, meas.rows)]
+    return scores, out
 
 
 def _covariance(J: NDArray[np.float64], effect: NDArray[np.float64], s2: float,
@@ -323,23 +317,23 @@ def _parameter_estimates(frame: bool, all_names: list[str], fitted: list[str], i
     return params
 
 
-def _unweighted(r: NDArray[np.float64], meas: Measurements) -> tuple[NDArray, NDArray]:
-    """Weighted residuals back in mm: position rows ``(n, 3)``, distance rows ``(m,)``."""
-    n_pos = meas.n_positions
-    rp = r[: 3 * n_pos].reshape(n_pos, 3) * meas.sigma[:, None]
-    rd = r[3 * n_pos :] * meas.distance_sigma
-    return rp, rd
+def _unweighted(r: NDArray[np.float64], meas: Measurements) -> dict[str, NDArray[np.float64]]:
+    """Weighted residuals back in mm: ``(n, n_equations)`` per kind (by name)."""
+    out, start = {}, 0
+    for b in meas.rows:
+        k = b.kind.n_equations
+        out[b.kind.name] = r[start : start + k * len(b)].reshape(len(b), k) * b.sigma[:, None]
+        start += k * len(b)
+    return out
 
 
-def _outlier_rows(meas: Measurements, ap: NDArray, ad: NDArray, sp: NDArray, sd: NDArray, out_p: NDArray,
-                  out_d: NDArray) -> list[Outlier]:
+def _outlier_rows(meas: Measurements, after: dict[str, NDArray], scores: list[NDArray],
+                  out: list[NDArray]) -> list[Outlier]:
     """The flagged rows with their residual (mm) after the fit and their score."""
     return [
-        Outlier(meas.position_labels[i], "position", int(i), float(np.linalg.norm(ap[i])), float(sp[i]))
-        for i in np.flatnonzero(out_p)
-    ] + [
-        Outlier(meas.distance_labels[i], "distance", int(i), float(abs(ad[i])), float(sd[i]))
-        for i in np.flatnonzero(out_d)
+        Outlier(b.labels[i], b.kind.name, int(i), float(np.linalg.norm(after[b.kind.name][i])), float(sc[i]))
+        for b, sc, o in zip(meas.rows, scores, out)
+        for i in np.flatnonzero(o)
     ]
 
 
@@ -421,9 +415,8 @@ def calibrate(
     fidx = np.array([all_names.index(n) for n in fitted])
     lo, hi = _parse_bounds(bounds, fitted)
 
-    rows_p = np.ones(measurements.n_positions, bool)
-    rows_d = np.ones(measurements.n_distances, bool)
-    ls = _LeastSquares(model, full0, fidx, lo, hi, max_nfev, _equations(rows_p, rows_d))
+    rows = [np.ones(len(b), bool) for b in measurements.rows]
+    ls = _LeastSquares(model, full0, fidx, lo, hi, max_nfev, measurements.equation_mask(rows))
     x0 = np.clip(full0[fidx], lo, hi)
     r_before = model.residuals(ls.expand(x0))
     if loss == "linear":
@@ -431,15 +424,14 @@ def calibrate(
         x, used_scale, converged, messages = sol.x, math.nan, sol.status > 0, [sol.message]
     else:
         x, used_scale, converged, messages = _robust_passes(ls, x0, loss, f_scale, r_before)
-    sp, sd, out_p, out_d = _outlier_scores(model, ls.expand(x), fidx, measurements.n_positions, rtol,
-                                           outlier_probability)
-    if loss != "linear" and refit_inliers and (out_p.any() or out_d.any()):
-        rows_p, rows_d = ~out_p, ~out_d
-        ls.mask = _equations(rows_p, rows_d)
+    scores, out = _outlier_scores(model, ls.expand(x), fidx, rtol, outlier_probability)
+    if loss != "linear" and refit_inliers and any(o.any() for o in out):
+        rows = [~o for o in out]
+        ls.mask = measurements.equation_mask(rows)
         if len(fitted) >= int(ls.mask.sum()):
             raise MeasurementError(
-                f"after removing {int(out_p.sum() + out_d.sum())} outlier row(s) too few rows remain: "
-                + _need_message(len(fitted), measurements.subset(rows_p, rows_d))
+                f"after removing {sum(int(o.sum()) for o in out)} outlier row(s) too few rows remain: "
+                + _need_message(len(fitted), measurements.select(rows))
             )
         sol = ls.run(x, "linear", 1.0)
         x = sol.x
@@ -455,8 +447,9 @@ def calibrate(
     cov, se = _covariance(J_all[mask][:, fidx], model.position_effect(full)[fidx], s2, rtol)
     idf = _analyse(J_all[mask][:, cidx], model.position_effect(full)[cidx], cand, rtol, _what(measurements))
     # ---- assemble
-    bp, bd = _unweighted(r_before, measurements)
-    ap, ad = _unweighted(model.residuals(full), measurements)
+    before = _unweighted(r_before, measurements)
+    after = _unweighted(model.residuals(full), measurements)
+    kinds = measurements.kinds
     return CalibrationResult(
         robot=model.robot_with(full),
         start=robot,
@@ -467,13 +460,11 @@ def calibrate(
         identifiability=idf,
         residual_std=math.sqrt(s2) if dof > 0 else math.nan,
         dof=dof,
-        before=ResidualStats.from_residuals(bp, bd),
-        after=ResidualStats.from_residuals(ap[rows_p], ad[rows_d]),
-        before_position_residuals_mm=bp,
-        before_distance_residuals_mm=bd,
-        position_residuals_mm=ap,
-        distance_residuals_mm=ad,
-        outliers=_outlier_rows(measurements, ap, ad, sp, sd, out_p, out_d),
+        before=ResidualStats.of(kinds, list(before.values())),
+        after=ResidualStats.of(kinds, [a[r] for a, r in zip(after.values(), rows)]),
+        before_residuals_mm=before,
+        residuals_mm=after,
+        outliers=_outlier_rows(measurements, after, scores, out),
         loss=loss,
         f_scale=used_scale,
         converged=bool(converged),

@@ -45,6 +45,24 @@ class InstrumentFrame:
     def identity(cls) -> "InstrumentFrame":
         return cls(np.zeros(6), np.eye(3))
 
+    @classmethod
+    def from_transform(cls, rotation: NDArray[np.float64], translation_mm: NDArray[np.float64]
+                       ) -> "InstrumentFrame":
+        """The frame ``m = rotation @ p + translation_mm``: ``rotation`` (3, 3) robot to
+        instrument, ``translation_mm`` (3,) where the robot's origin is in the instrument frame.
+        ``rotation`` becomes ``R0`` and the parameters ``(rotation.T @ translation_mm, 0, 0, 0)``."""
+        R = np.asarray(rotation, dtype=float)
+        return cls(np.concatenate([R.T @ np.asarray(translation_mm, dtype=float), np.zeros(3)]), R)
+
+    @classmethod
+    def from_euler_deg(cls, translation_mm: NDArray[np.float64] = (0.0, 0.0, 0.0),
+                       angles_deg: NDArray[np.float64] = (0.0, 0.0, 0.0)) -> "InstrumentFrame":
+        """:meth:`from_transform` with the rotation given as x-y-z Euler angles (extrinsic), deg."""
+        from scipy.spatial.transform import Rotation
+
+        return cls.from_transform(Rotation.from_euler("xyz", angles_deg, degrees=True).as_matrix(),
+                                  translation_mm)
+
     @property
     def _parts(self):
         t = self.params[:3]

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from ..geometry import DeltaRobot
 from ._json import _json_safe
-from .measurements import Measurements
+from .measurements import Measurements, _and
 from .model import FRAME_NAMES, _make_model, _start_vector, parameter_candidates, resolve_names
 
 __all__ = ["Dependency", "Identifiability", "identifiability"]
@@ -225,9 +225,8 @@ def _analyse(Jw: NDArray[np.float64], scale: NDArray[np.float64], names: list[st
 
 
 def _what(meas: Measurements) -> str:
-    if meas.n_positions and meas.n_distances:
-        return "the measured positions and distances"
-    return "the measured positions" if meas.n_positions else "the measured distances"
+    """``'the measured positions and distances'``: the kinds of the rows."""
+    return "the measured " + _and([k.plural for k in meas.kinds]) if meas.rows else "the measurements"
 
 
 def identifiability(

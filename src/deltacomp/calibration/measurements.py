@@ -1,6 +1,8 @@
-"""Measurements: reading and validating measurement files, row labels, the rows' messages.
+"""Measurements: the rows of every measurement kind, reading and validating measurement files,
+row labels, the rows' messages.
 
-Two kinds of rows (mm and rad internally, degrees in the files):
+The rows are those of the registered measurement kinds (:mod:`~deltacomp.calibration.kinds`; mm
+and rad internally, degrees in the files), built in:
 
 * 3-D tool positions ``theta1_deg,theta2_deg,theta3_deg,x_mm,y_mm,z_mm[,sigma_mm]``
   (:data:`POSITION_COLUMNS`);
@@ -13,16 +15,17 @@ Every row keeps a label (file, data row, line) that every message about it names
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..exceptions import InputFileError, UnreachableError
+from ..exceptions import UnreachableError
 from ..io import CsvTable, read_csv
+from .kinds import DISTANCE, MEASUREMENT_KINDS, POSITION, MeasurementError, MeasurementKind, MeasurementRows
+from .kinds.base import _MAX_LISTED
 
 __all__ = [
     "POSITION_COLUMNS",
@@ -33,33 +36,53 @@ __all__ = [
     "measurements_from_table",
 ]
 
-THETA_COLUMNS = ["theta1_deg", "theta2_deg", "theta3_deg"]
-POINT_COLUMNS = ["x_mm", "y_mm", "z_mm"]
+THETA_COLUMNS = list(POSITION.pose_columns[0])
+POINT_COLUMNS = list(POSITION.value_columns)
 #: Columns of a position measurement file (``sigma_mm`` optional).
 POSITION_COLUMNS = THETA_COLUMNS + POINT_COLUMNS
-THETA_A_COLUMNS = ["thetaA1_deg", "thetaA2_deg", "thetaA3_deg"]
-THETA_B_COLUMNS = ["thetaB1_deg", "thetaB2_deg", "thetaB3_deg"]
+THETA_A_COLUMNS = list(DISTANCE.pose_columns[0])
+THETA_B_COLUMNS = list(DISTANCE.pose_columns[1])
 #: Columns of a distance measurement file (``sigma_mm`` optional).
-DISTANCE_COLUMNS = THETA_A_COLUMNS + THETA_B_COLUMNS + ["distance_mm"]
-
-_MAX_LISTED = 5
+DISTANCE_COLUMNS = THETA_A_COLUMNS + THETA_B_COLUMNS + list(DISTANCE.value_columns)
 
 
-class MeasurementError(InputFileError):
-    """A measurement row is invalid (non-finite value, bad sigma, too few rows); the message
-    names the rows."""
+def _and(items: Sequence[str]) -> str:
+    """``'a'``, ``'a and b'``, ``'a, b and c'``."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
 
-def _labels(n: int, source: str) -> tuple[str, ...]:
-    return tuple(f"{source} row {k + 1}" for k in range(n))
+def _registry_index(kind: MeasurementKind) -> int:
+    if MEASUREMENT_KINDS.get(kind.name) is not kind:
+        raise MeasurementError(f"measurement kind {kind.name!r} is not registered (register_measurement_kind)")
+    return list(MEASUREMENT_KINDS).index(kind.name)
 
 
-@dataclass(frozen=True)
+def _merge(parts: Iterable[MeasurementRows]) -> tuple[MeasurementRows, ...]:
+    """One block per kind with rows, in registry order (blocks of one kind concatenated in order)."""
+    by_kind: dict[int, list[MeasurementRows]] = {}
+    for p in parts:
+        if len(p):
+            by_kind.setdefault(_registry_index(p.kind), []).append(p)
+    return tuple(MeasurementRows.concat(by_kind[k]) for k in sorted(by_kind))
+
+
+def _of_kind(kind: MeasurementKind, get, doc: str) -> property:
+    """A read-only attribute of :class:`Measurements`: ``get`` of the rows of ``kind``."""
+    return property(lambda self: get(self.of(kind)), doc=doc)
+
+
+@dataclass(frozen=True, eq=False, init=False)
 class Measurements:
-    """Position and/or distance measurements of a robot (mm and rad).
+    """Measurements of a robot: the rows of every measurement kind (mm and rad).
 
     Attributes
     ----------
+    rows : tuple of MeasurementRows
+        One block per kind with rows, in the order of :data:`MEASUREMENT_KINDS` (the order of
+        the rows in the residuals and in every message).
+
+    The rows of the built-in kinds are also these read-only arrays (empty without such rows):
+
     theta : ndarray, (n, 3), rad
         Commanded driving angles of the position rows.
     points : ndarray, (n, 3), mm
@@ -73,51 +96,41 @@ class Measurements:
     distance_sigma : ndarray, (m,), mm
     position_labels, distance_labels : tuple of str
         Where each row came from (``'meas.csv: data row 3 (line 5)'``), used in every message.
+
+    The constructor takes ``rows`` (blocks of any kinds) or the arrays above by keyword.
     """
 
-    theta: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-    points: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-    sigma: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    theta_a: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-    theta_b: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-    distance: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    distance_sigma: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
-    position_labels: tuple[str, ...] = ()
-    distance_labels: tuple[str, ...] = ()
+    rows: tuple[MeasurementRows, ...]
 
-    def __post_init__(self) -> None:
-        def arr(name: str, rows: int | None, width: int | None, default=None) -> NDArray[np.float64]:
-            a = np.array(getattr(self, name), dtype=np.float64)
-            if default is not None and a.size == 0 and rows:
-                a = np.full(rows, default)
-            if default is not None and a.ndim == 0:
-                a = np.full(rows or 0, float(a))
-            want = (rows if rows is not None else "n",) + ((width,) if width else ())
-            ok = a.ndim == len(want) and (width is None or a.shape[-1] == width) and (
-                rows is None or a.shape[0] == rows)
-            if not ok:
-                shape = "(" + ", ".join(map(str, want)) + ("," if len(want) == 1 else "") + ")"
-                raise MeasurementError(f"{name}: expected shape {shape}, got {a.shape}")
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-            return a
+    def __init__(self, theta: ArrayLike | None = None, points: ArrayLike | None = None,
+                 sigma: ArrayLike | None = None, theta_a: ArrayLike | None = None,
+                 theta_b: ArrayLike | None = None, distance: ArrayLike | None = None,
+                 distance_sigma: ArrayLike | None = None, position_labels: Sequence[str] = (),
+                 distance_labels: Sequence[str] = (), *, rows: Iterable[MeasurementRows] = ()) -> None:
+        def given(a: Any, shape: tuple[int, ...]) -> Any:
+            return np.zeros(shape) if a is None else a
 
-        n = len(arr("theta", None, 3))
-        arr("points", n, 3)
-        arr("sigma", n, None, default=1.0)
-        m = len(arr("theta_a", None, 3))
-        arr("theta_b", m, 3)
-        arr("distance", m, None)
-        arr("distance_sigma", m, None, default=1.0)
-        if not self.position_labels:
-            object.__setattr__(self, "position_labels", _labels(n, "positions"))
-        if not self.distance_labels:
-            object.__setattr__(self, "distance_labels", _labels(m, "distances"))
-        if len(self.position_labels) != n or len(self.distance_labels) != m:
-            raise MeasurementError("one label per measurement row is needed")
+        legacy = []
+        if theta is not None or points is not None or sigma is not None or position_labels:
+            legacy.append(POSITION._rows([given(theta, (0, 3))], given(points, (0, 3)), given(sigma, (0,)),
+                                         tuple(position_labels)))
+        if (theta_a is not None or theta_b is not None or distance is not None or distance_sigma is not None
+                or distance_labels):
+            legacy.append(DISTANCE._rows([given(theta_a, (0, 3)), given(theta_b, (0, 3))], given(distance, (0,)),
+                                         given(distance_sigma, (0,)), tuple(distance_labels)))
+        object.__setattr__(self, "rows", _merge(list(rows) + legacy))
         self._check_values()
 
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{len(b)} {b.kind.name} rows" for b in self.rows)
+        return f"Measurements({inner})"
+
     # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_rows(cls, *rows: MeasurementRows) -> "Measurements":
+        """Measurements of the given blocks of rows (of any registered kinds)."""
+        return cls(rows=rows)
+
     @classmethod
     def from_positions(
         cls,
@@ -127,13 +140,7 @@ class Measurements:
         labels: Sequence[str] | None = None,
     ) -> "Measurements":
         """Position rows: commanded ``theta (n, 3)`` rad, measured ``points (n, 3)`` mm."""
-        th = np.asarray(theta, dtype=float)
-        return cls(
-            theta=th,
-            points=points,
-            sigma=np.ones(len(th)) if sigma is None else np.broadcast_to(np.asarray(sigma, float), th.shape[:1]),
-            position_labels=tuple(labels) if labels is not None else (),
-        )
+        return cls(rows=[POSITION.rows(theta, values=points, sigma=sigma, labels=labels)])
 
     @classmethod
     def from_distances(
@@ -147,87 +154,117 @@ class Measurements:
         """Distance rows: the tool positions of poses ``theta_a`` and ``theta_b`` (rad) are
         ``distance`` mm apart."""
         d = np.asarray(distance, dtype=float)
-        return cls(
-            theta_a=theta_a,
-            theta_b=theta_b,
-            distance=d,
-            distance_sigma=np.ones(d.shape) if sigma is None else np.broadcast_to(np.asarray(sigma, float), d.shape),
-            distance_labels=tuple(labels) if labels is not None else (),
-        )
+        sig = np.ones(d.shape) if sigma is None else np.broadcast_to(np.asarray(sigma, float), d.shape)
+        return cls(rows=[DISTANCE._rows([theta_a, theta_b], d, sig, tuple(labels) if labels is not None else ())])
 
     def combined(self, other: "Measurements") -> "Measurements":
-        """Both sets of rows (positions after positions, distances after distances)."""
-        return Measurements(
-            theta=np.concatenate([self.theta, other.theta]),
-            points=np.concatenate([self.points, other.points]),
-            sigma=np.concatenate([self.sigma, other.sigma]),
-            theta_a=np.concatenate([self.theta_a, other.theta_a]),
-            theta_b=np.concatenate([self.theta_b, other.theta_b]),
-            distance=np.concatenate([self.distance, other.distance]),
-            distance_sigma=np.concatenate([self.distance_sigma, other.distance_sigma]),
-            position_labels=self.position_labels + other.position_labels,
-            distance_labels=self.distance_labels + other.distance_labels,
-        )
+        """Both sets of rows (the rows of each kind after those of the same kind)."""
+        return Measurements(rows=self.rows + other.rows)
+
+    def select(self, rows: Sequence[ArrayLike | None]) -> "Measurements":
+        """The rows selected by one boolean mask or index array per block of :attr:`rows`
+        (None keeps every row of its block)."""
+        return Measurements(rows=[b.select(r) for b, r in zip(self.rows, rows)])
 
     def subset(self, positions: ArrayLike | None = None, distances: ArrayLike | None = None) -> "Measurements":
         """The rows selected by boolean masks or index arrays (None keeps all rows of a kind)."""
-        p = np.arange(self.n_positions) if positions is None else np.arange(self.n_positions)[positions]
-        d = np.arange(self.n_distances) if distances is None else np.arange(self.n_distances)[distances]
-        return Measurements(
-            theta=self.theta[p],
-            points=self.points[p],
-            sigma=self.sigma[p],
-            theta_a=self.theta_a[d],
-            theta_b=self.theta_b[d],
-            distance=self.distance[d],
-            distance_sigma=self.distance_sigma[d],
-            position_labels=tuple(self.position_labels[k] for k in p),
-            distance_labels=tuple(self.distance_labels[k] for k in d),
-        )
+        pick = {POSITION.name: positions, DISTANCE.name: distances}
+        return self.select([pick.get(b.kind.name) for b in self.rows])
 
-    # ------------------------------------------------------------------ properties
-    @property
-    def n_positions(self) -> int:
-        return int(self.theta.shape[0])
+    # ------------------------------------------------------------------ the rows of a kind
+    def of(self, kind: MeasurementKind | str) -> MeasurementRows:
+        """The rows of ``kind`` (a kind or its name; an empty block without such rows)."""
+        name = kind if isinstance(kind, str) else kind.name
+        for b in self.rows:
+            if b.kind.name == name:
+                return b
+        k = MEASUREMENT_KINDS[name]
+        return k._rows([np.zeros((0, 3))] * k.n_poses, np.zeros((0,) + k.value_shape), np.zeros(0), ())
+
+    def n_rows(self, kind: MeasurementKind | str) -> int:
+        return len(self.of(kind))
 
     @property
-    def n_distances(self) -> int:
-        return int(self.theta_a.shape[0])
+    def kinds(self) -> tuple[MeasurementKind, ...]:
+        """The kinds with rows, in order."""
+        return tuple(b.kind for b in self.rows)
 
+    # the built-in kinds' rows as arrays (read-only, empty without such rows)
+    theta = _of_kind(POSITION, lambda b: b.theta[0], "Commanded angles of the position rows, (n, 3) rad.")
+    points = _of_kind(POSITION, lambda b: b.measured, "Measured tool positions of the position rows, (n, 3) mm.")
+    sigma = _of_kind(POSITION, lambda b: b.sigma, "Sigma of the position rows, (n,) mm.")
+    position_labels = _of_kind(POSITION, lambda b: b.labels, "Labels of the position rows.")
+    n_positions = _of_kind(POSITION, len, "Number of position rows.")
+    theta_a = _of_kind(DISTANCE, lambda b: b.theta[0], "Commanded angles of the A poses of the distance rows, (m, 3) rad.")
+    theta_b = _of_kind(DISTANCE, lambda b: b.theta[1], "Commanded angles of the B poses of the distance rows, (m, 3) rad.")
+    distance = _of_kind(DISTANCE, lambda b: b.measured, "Measured distances, (m,) mm.")
+    distance_sigma = _of_kind(DISTANCE, lambda b: b.sigma, "Sigma of the distance rows, (m,) mm.")
+    distance_labels = _of_kind(DISTANCE, lambda b: b.labels, "Labels of the distance rows.")
+    n_distances = _of_kind(DISTANCE, len, "Number of distance rows.")
+
+    # ------------------------------------------------------------------ all rows
     @property
     def n_equations(self) -> int:
-        """Scalar equations: 3 per position row, 1 per distance row."""
-        return 3 * self.n_positions + self.n_distances
+        """Scalar equations: ``n_equations`` of its kind per row (3 per position row, 1 per
+        distance row)."""
+        return sum(len(b) * b.kind.n_equations for b in self.rows)
 
     @property
     def all_theta(self) -> NDArray[np.float64]:
-        """Every pose: position rows, then the A and then the B poses of the distance rows."""
-        return np.concatenate([self.theta, self.theta_a, self.theta_b])
+        """Every pose: block by block, each pose of its rows in turn (position rows, then the A
+        and then the B poses of the distance rows)."""
+        return np.concatenate([np.zeros((0, 3))] + [b.theta.reshape(-1, 3) for b in self.rows])
+
+    def pose_slices(self) -> list[slice]:
+        """Where the poses of each block are in :attr:`all_theta`."""
+        out, start = [], 0
+        for b in self.rows:
+            stop = start + b.kind.n_poses * len(b)
+            out.append(slice(start, stop))
+            start = stop
+        return out
+
+    def pose_labels(self) -> list[str]:
+        """One label per pose of :attr:`all_theta`: ``'position row 3'``, ``'distance row (pose A) 3'``."""
+        return [b.kind.pose_label(j, r) for b in self.rows for j in range(b.kind.n_poses) for r in range(len(b))]
 
     def row_labels(self) -> list[str]:
-        return list(self.position_labels) + list(self.distance_labels)
+        return [label for b in self.rows for label in b.labels]
+
+    def equation_mask(self, rows: Sequence[NDArray[np.bool_]]) -> NDArray[np.bool_]:
+        """The equations of the rows selected by one boolean mask per block."""
+        return np.concatenate([np.zeros(0, bool)] + [np.repeat(m, b.kind.n_equations) for b, m in zip(self.rows, rows)])
+
+    @property
+    def n_frame_rows(self) -> int:
+        """Rows that locate an instrument frame (a measured tool position)."""
+        return sum(len(b) for b in self.rows if b.kind.frame_pose is not None)
+
+    def frame_pairs(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The commanded angles ``(N, 3)`` rad and the measured tool positions ``(N, 3)`` mm
+        (instrument frame) of the rows that locate a frame."""
+        blocks = [b for b in self.rows if b.kind.frame_pose is not None]
+        return (np.concatenate([np.zeros((0, 3))] + [b.theta[b.kind.frame_pose] for b in blocks]),
+                np.concatenate([np.zeros((0, 3))] + [b.values for b in blocks]))
 
     # ------------------------------------------------------------------ checks
     def _check_values(self) -> None:
-        bad_p = ~(np.isfinite(self.theta).all(-1) & np.isfinite(self.points).all(-1) & np.isfinite(self.sigma))
-        bad_d = ~(
-            np.isfinite(self.theta_a).all(-1)
-            & np.isfinite(self.theta_b).all(-1)
-            & np.isfinite(self.distance)
-            & np.isfinite(self.distance_sigma)
-        )
-        _raise_rows(
-            MeasurementError, "row(s) with a missing or non-finite value (NaN or inf)", bad_p, bad_d, self
-        )
-        _raise_rows(
-            MeasurementError,
-            "row(s) with sigma_mm <= 0 (sigma must be a positive standard deviation in mm)",
-            ~(self.sigma > 0),
-            ~(self.distance_sigma > 0),
-            self,
-        )
-        _raise_rows(MeasurementError, "distance row(s) with distance_mm <= 0", np.zeros(self.n_positions, bool),
-                    ~(self.distance > 0), self)
+        blocks = self.rows
+        _raise_rows(MeasurementError, "row(s) with a missing or non-finite value (NaN or inf)", self, [
+            ~(np.isfinite(b.theta).all(axis=(0, 2)) & np.isfinite(b.values).all(-1) & np.isfinite(b.sigma))
+            for b in blocks])
+        _raise_rows(MeasurementError,
+                    "row(s) with sigma_mm <= 0 (sigma must be a positive standard deviation in mm)",
+                    self, [~(b.sigma > 0) for b in blocks])
+        for i, b in enumerate(blocks):
+            for what, bad in b.kind.value_checks(b):
+                _raise_block(MeasurementError, what, self, i, bad)
+
+
+def _raise_block(exc_type, what: str, meas: "Measurements", i: int, bad: ArrayLike, detail=None, hint: str = ""):
+    """:func:`_raise_rows` for rows of block ``i`` of ``meas.rows`` alone."""
+    _raise_rows(exc_type, what, meas, [bad if k == i else np.zeros(len(b), bool) for k, b in enumerate(meas.rows)],
+                [detail if k == i else None for k in range(len(meas.rows))], hint)
 
 
 def _list_rows(labels: Sequence[str], mask: NDArray[np.bool_], detail=None) -> list[str]:
@@ -238,75 +275,67 @@ def _list_rows(labels: Sequence[str], mask: NDArray[np.bool_], detail=None) -> l
     return out
 
 
-def _raise_rows(exc_type, what: str, bad_p, bad_d, meas: Measurements, detail_p=None, detail_d=None, hint=""):
-    bad_p = np.asarray(bad_p, bool)
-    bad_d = np.asarray(bad_d, bool)
-    count = int(bad_p.sum() + bad_d.sum())
+def _raise_rows(exc_type, what: str, meas: Measurements, bad: Sequence[ArrayLike], details=None, hint: str = ""):
+    """Raise ``exc_type`` naming the rows of ``meas`` that ``bad`` selects (one boolean mask per
+    block of ``meas.rows``; ``details`` one callable per block, or None, describing a row by its
+    index), at most :data:`_MAX_LISTED` of each kind, unless no row is bad."""
+    bad = [np.asarray(b, bool) for b in bad]
+    count = int(sum(b.sum() for b in bad))
     if not count:
         return
-    parts = _list_rows(meas.position_labels, bad_p, detail_p) + _list_rows(meas.distance_labels, bad_d, detail_d)
-    total = meas.n_positions + meas.n_distances
+    details = details or [None] * len(bad)
+    parts = [p for blk, b, d in zip(meas.rows, bad, details) for p in _list_rows(blk.labels, b, d)]
+    total = sum(len(blk) for blk in meas.rows)
     more = f" (first {_MAX_LISTED} of each kind listed)" if len(parts) < count else ""
-    msg = f"{count} of {total} measurement {what}{more}:\n  " + "\n  ".join(parts[: 2 * _MAX_LISTED])
+    msg = f"{count} of {total} measurement {what}{more}:\n  " + "\n  ".join(parts)
     if hint:
         msg += "\n" + hint
-    idx = [(int(r),) for r in np.flatnonzero(bad_p)[:_MAX_LISTED]] + [
-        (int(r) + meas.n_positions,) for r in np.flatnonzero(bad_d)[:_MAX_LISTED]
-    ]
+    idx, offset = [], 0
+    for blk, b in zip(meas.rows, bad):
+        idx += [(int(r) + offset,) for r in np.flatnonzero(b)[:_MAX_LISTED]]
+        offset += len(blk)
     if exc_type is UnreachableError:
         raise UnreachableError(msg, indices=idx, count=count)
     raise exc_type(msg)
 
 
+def _frame_rows_message(n: int) -> str:
+    """Why ``n`` rows that locate a frame are too few for an instrument frame."""
+    kinds = list(MEASUREMENT_KINDS.values())
+    locating = " or ".join(k.name for k in kinds if k.frame_pose is not None)
+    others = " or ".join(k.plural for k in kinds if k.frame_pose is None)
+    return f"an instrument frame needs at least 3 {locating} rows (got {n})" + (
+        f"; {others} alone cannot locate a frame" if others else "")
+
+
+def _kind_of(table: CsvTable) -> MeasurementKind:
+    """The registered kind whose columns the header has (a kind whose columns are a part of
+    another's found there gives way to it)."""
+    found = [k for k in MEASUREMENT_KINDS.values() if table.has(*k.columns)]
+    found = [k for k in found if not any(set(k.columns) < set(o.columns) for o in found)]
+    if len(found) == 1:
+        return found[0]
+    kinds = list(MEASUREMENT_KINDS.values())
+    two = len(kinds) == 2
+    what = ("both" if two else "more than one") if found else ("neither" if two else "none")
+    listed = _and([f"the {k.name} columns {list(k.columns)}" for k in kinds])
+    optional = ", ".join(dict.fromkeys(c for k in kinds for c in k.optional_columns))
+    raise MeasurementError(
+        f"{table.source}: the header has {what} of {listed} (optional: {optional}); header: {table.columns}"
+    )
+
+
 def measurements_from_table(table: CsvTable) -> Measurements:
-    """Measurements from a CSV table with the position or the distance columns (kind by header).
+    """Measurements from a CSV table with the columns of one measurement kind (kind by header).
 
     Every row with an empty, non-numeric or non-finite cell is listed in one
     :class:`MeasurementError`, with its data row and line.
     """
-    has_pos = table.has(*POSITION_COLUMNS)
-    has_dist = table.has(*DISTANCE_COLUMNS)
-    if has_pos == has_dist:
-        what = "both" if has_pos else "neither"
-        raise MeasurementError(
-            f"{table.source}: the header has {what} of the position columns {POSITION_COLUMNS} and "
-            f"the distance columns {DISTANCE_COLUMNS} (optional: sigma_mm); header: {table.columns}"
-        )
-    names = POSITION_COLUMNS if has_pos else DISTANCE_COLUMNS
-    if table.has("sigma_mm"):
-        names = names + ["sigma_mm"]
-    idx = [table.columns.index(c) for c in names]
-    values = np.full((len(table), len(names)), np.nan)
-    bad_cells: dict[int, list[str]] = {}
-    for r, row in enumerate(table.rows):
-        for k, ci in enumerate(idx):
-            cell = row[ci].strip()
-            try:
-                v = float(cell)
-            except ValueError:
-                v = math.nan
-            if not math.isfinite(v):
-                bad_cells.setdefault(r, []).append(f"{names[k]}={cell!r}")
-            values[r, k] = v
-    if bad_cells:
-        rows = sorted(bad_cells)
-        parts = [f"{table.where(r)}: {', '.join(bad_cells[r])}" for r in rows[:_MAX_LISTED]]
-        more = f" (first {_MAX_LISTED} listed)" if len(rows) > _MAX_LISTED else ""
-        raise MeasurementError(
-            f"{len(rows)} of {len(table)} row(s) with a missing, non-numeric or non-finite value{more}:\n  "
-            + "\n  ".join(parts)
-        )
-    labels = [table.where(r) for r in range(len(table))]
-    sigma = values[:, -1] if table.has("sigma_mm") else None
-    if has_pos:
-        return Measurements.from_positions(np.radians(values[:, 0:3]), values[:, 3:6], sigma, labels)
-    return Measurements.from_distances(
-        np.radians(values[:, 0:3]), np.radians(values[:, 3:6]), values[:, 6], sigma, labels
-    )
+    return Measurements(rows=[_kind_of(table).from_table(table)])
 
 
 def read_measurements(*paths: str | Path) -> Measurements:
-    """Read one or more measurement CSV files (positions or distances, by header) into one
+    """Read one or more measurement CSV files (of any registered kind, by header) into one
     :class:`Measurements`."""
     if not paths:
         raise MeasurementError("no measurement file given")

@@ -13,6 +13,8 @@ of the robot with errors ``e`` and ``F`` is the identity or the instrument frame
 measured points with the start robot's, so that ``rx, ry, rz`` are small corrections; this order
 makes ``ry`` act exactly like a common change of the three ``dalpha_i`` and ``t_y`` exactly like
 ``-dd``). A distance row predicts ``|T(theta_A) - T(theta_B)|``, which no rigid transform changes.
+Each measurement kind (:mod:`~deltacomp.calibration.kinds`) gives its prediction and Jacobian
+from the tool positions and ``dT/de`` at its rows' poses; :class:`_Model` stacks them block by block.
 Residuals are divided by ``sigma_mm`` (default 1 mm: only the ratios between rows matter, the
 residual variance scales the standard errors).
 """
@@ -31,7 +33,7 @@ from ..geometry import PER_CHAIN_SOURCES, DeltaRobot, ErrorParams
 from ..parameters import N_PARAMS
 from ..kinematics import solve_forward
 from .frame import InstrumentFrame, _kabsch
-from .measurements import MeasurementError, Measurements
+from .measurements import MeasurementError, Measurements, _frame_rows_message
 
 __all__ = ["FRAME_NAMES", "parameter_candidates", "parameter_unit", "resolve_names"]
 
@@ -102,10 +104,8 @@ class _Model:
 
     def __post_init__(self) -> None:
         self.theta_all = self.meas.all_theta
-        self.n_pos = self.meas.n_positions
-        self.n_dist = self.meas.n_distances
-        self.w_pos = 1.0 / self.meas.sigma
-        self.w_dist = 1.0 / self.meas.distance_sigma
+        # per block of rows: its kind, where its poses are in theta_all, its values, 1 / sigma
+        self.blocks = [(b.kind, sl, b.values, 1.0 / b.sigma) for b, sl in zip(self.meas.rows, self.meas.pose_slices())]
         self.n_full = N_PARAMS + (6 if self.frame_R0 is not None else 0)
 
     def robot_with(self, full: NDArray[np.float64]) -> DeltaRobot:
@@ -116,8 +116,8 @@ class _Model:
             return None
         return InstrumentFrame(np.array(full[N_PARAMS:N_PARAMS + 6]), self.frame_R0)
 
-    def tool(self, full: NDArray[np.float64]):
-        """Tool positions and ``dT/de`` at every pose of the measurements."""
+    def tool(self, full: NDArray[np.float64], *, jac: bool = True):
+        """Tool positions and ``dT/de`` (None without ``jac``) at every pose of the measurements."""
         chains = self.robot_with(full).chains()
         fw = solve_forward(self.theta_all, chains)
         if not fw.reachable.all():
@@ -127,51 +127,37 @@ class _Model:
                 f"solution with the current parameters (first pose indices {bad[:5].tolist()}); "
                 "check the start robot and the measurements, or add bounds"
             )
-        J = parameter_jacobian(fw.points, self.theta_all, chains, check=False)
+        J = parameter_jacobian(fw.points, self.theta_all, chains, check=False) if jac else None
         return fw.points, J
 
-    def predict(self, full: NDArray[np.float64], *, jac: bool = False):
-        """Predicted measurement values (positions ``(n, 3)``, distances ``(m,)``) and, with
-        ``jac``, their Jacobians ``(n, 3, n_full)`` and ``(m, n_full)``."""
-        T, J = self.tool(full)
-        n, m = self.n_pos, self.n_dist
-        Tp, Jp = T[:n], J[:n]
+    def predict(self, full: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        """Predicted values of each block of rows, ``(n, n_equations)`` mm (see the kinds)."""
+        T, _ = self.tool(full, jac=False)
         fr = self.frame(full)
-        if fr is not None:
-            pred_p = fr.apply(Tp)
-        else:
-            pred_p = Tp
-        TA, TB = T[n : n + m], T[n + m :]
-        diff = TA - TB
-        dist = np.linalg.norm(diff, axis=-1)
-        if not jac:
-            return pred_p, dist
-        Jpos = np.zeros((n, 3, self.n_full))
-        if fr is not None:
-            Jpos[:, :, :N_PARAMS] = np.einsum("ij,njk->nik", fr.rotation, Jp)
-            Jpos[:, :, N_PARAMS:] = fr.jacobian(Tp)
-        else:
-            Jpos[:, :, :N_PARAMS] = Jp
-        Jdist = np.zeros((m, self.n_full))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            u = diff / dist[:, None]
-        Jdist[:, :N_PARAMS] = np.einsum("nk,nkp->np", u, J[n : n + m] - J[n + m :])
-        return pred_p, dist, Jpos, Jdist
+        return [kind.predict(T[sl].reshape(kind.n_poses, -1, 3), fr if kind.sees_frame else None)
+                for kind, sl, _, _ in self.blocks]
 
     def residuals(self, full: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Weighted residuals (prediction - measurement) / sigma: 3 per position row, then 1 per
-        distance row."""
-        pred_p, dist = self.predict(full)
-        rp = (pred_p - self.meas.points) * self.w_pos[:, None]
-        rd = (dist - self.meas.distance) * self.w_dist
-        return np.concatenate([rp.ravel(), rd])
+        """Weighted residuals (prediction - measurement) / sigma, block by block (3 per position
+        row, then 1 per distance row)."""
+        parts = [((p - values) * w[:, None]).ravel() for p, (_, _, values, w) in zip(self.predict(full), self.blocks)]
+        return np.concatenate([np.zeros(0)] + parts)
 
     def jacobian(self, full: NDArray[np.float64]) -> NDArray[np.float64]:
         """Weighted Jacobian ``(n_equations, n_full)``."""
-        _, _, Jpos, Jdist = self.predict(full, jac=True)
-        Jpos = Jpos * self.w_pos[:, None, None]
-        Jdist = Jdist * self.w_dist[:, None]
-        return np.concatenate([Jpos.reshape(-1, self.n_full), Jdist])
+        T, J = self.tool(full)
+        fr = self.frame(full)
+        parts = [np.zeros((0, self.n_full))]
+        for kind, sl, _, w in self.blocks:
+            p = kind.n_poses
+            Je, Jf = kind.jacobian(T[sl].reshape(p, -1, 3), J[sl].reshape((p, -1) + J.shape[1:]),
+                                   fr if kind.sees_frame else None)
+            Jk = np.zeros(Je.shape[:2] + (self.n_full,))
+            Jk[:, :, :N_PARAMS] = Je
+            if Jf is not None:
+                Jk[:, :, N_PARAMS:] = Jf
+            parts.append((Jk * w[:, None, None]).reshape(-1, self.n_full))
+        return np.concatenate(parts)
 
     def position_effect(self, full: NDArray[np.float64]) -> NDArray[np.float64]:
         """RMS over all measured poses of ``|dT/de_k|`` (mm per unit), one per full parameter."""
@@ -188,11 +174,8 @@ class _Model:
 
 
 def _make_model(robot: DeltaRobot, meas: Measurements, frame: bool) -> _Model:
-    if frame and meas.n_positions < 3:
-        raise MeasurementError(
-            f"an instrument frame needs at least 3 position rows (got {meas.n_positions}); "
-            "distances alone cannot locate a frame"
-        )
+    if frame and meas.n_frame_rows < 3:
+        raise MeasurementError(_frame_rows_message(meas.n_frame_rows))
     return _Model(robot, meas, np.eye(3) if frame else None)
 
 
@@ -200,8 +183,9 @@ def _start_vector(robot: DeltaRobot, model: _Model, meas: Measurements) -> NDArr
     full = robot.errors.as_vector()
     if model.frame_R0 is None:
         return full
-    T = robot.forward(meas.theta, unreachable="nan")
+    theta, points = meas.frame_pairs()
+    T = robot.forward(theta, unreachable="nan")
     ok = np.isfinite(T).all(-1)
-    fr = _kabsch(T[ok], meas.points[ok])
+    fr = _kabsch(T[ok], points[ok])
     model.frame_R0 = fr.R0
     return np.concatenate([full, fr.params])

@@ -230,12 +230,13 @@ def _check_plan_size(n: int, n_candidates: int, what: str) -> None:
 
 def _candidate_rows(robot: DeltaRobot, meas: Measurements, frame: bool, fit: str | Iterable[str] | None,
                     n: int) -> tuple[NDArray[np.float64], list[str]]:
-    """The identification rows of every candidate measurement, ``(n_candidates, k, p)`` (k = 3
-    for positions, 1 for distances), scaled by the parameters' RMS position effect, for the base
-    parameter set found on all candidates (or the explicit ``fit``, which must be identifiable);
-    checks that ``n`` measurements give more equations than parameters."""
-    pos = meas.n_positions > 0
-    what, k, unit = ("positions", 3, "poses") if pos else ("distances", 1, "pairs")
+    """The identification rows of every candidate measurement (the rows of one kind),
+    ``(n_candidates, k, p)`` (k: the kind's equations per row, 3 for positions, 1 for distances),
+    scaled by the parameters' RMS position effect, for the base parameter set found on all
+    candidates (or the explicit ``fit``, which must be identifiable); checks that ``n``
+    measurements give more equations than parameters."""
+    (kind,) = meas.kinds
+    what, k, unit = kind.plural, kind.n_equations, kind.plan_unit
     model = _Model(robot, meas, np.eye(3) if frame else None)
     full = np.concatenate([robot.errors.as_vector(), np.zeros(6 if frame else 0)])
     explicit = resolve_names(fit, frame=frame)
@@ -252,7 +253,7 @@ def _candidate_rows(robot: DeltaRobot, meas: Measurements, frame: bool, fit: str
     base = list(idf_all.base)
     p = len(base)
     if k * n <= p:
-        each = "3 equations" if k == 3 else "1 equation"
+        each = f"{k} equation" + ("s" if k != 1 else "")
         raise ParameterError(f"{p} base parameters need at least {p // k + 1} {unit} ({each} each), got n={n}")
     bidx = [names.index(b) for b in base]
     Jc = (Jfull[:, bidx] / np.where(scale[bidx] > 0, scale[bidx], 1.0)).reshape(-1, k, p)

@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..exceptions import ParameterError
 from ..geometry import DeltaRobot
-from ..kinematics import DEFAULT_MAX_AMPLIFICATION, amplification, as_batch3, conditioning, solve_inverse
+from ..kinematics import DEFAULT_MAX_AMPLIFICATION, as_batch3, pose_amplification, pose_conditioning, solve_inverse
 
 __all__ = ["Workspace", "random_poses", "random_pairs"]
 
@@ -84,8 +84,8 @@ def _good_poses(nominal: DeltaRobot, pts: NDArray[np.float64], max_cond: float):
     res = solve_inverse(pts, nominal.chains())
     ok = res.reachable.copy()
     if ok.any():
-        c = conditioning(pts[ok], res.theta[ok], nominal.chains())
-        amp = amplification(pts[ok], res.theta[ok], nominal.chains()).length
+        c = pose_conditioning(pts[ok], res.theta[ok], nominal.chains())
+        amp = pose_amplification(pts[ok], res.theta[ok], nominal.chains()).length
         # never plan a near-singular pose (issue 16), whatever max_cond allows
         ok[np.flatnonzero(ok)[~((c.cond < max_cond) & (amp <= DEFAULT_MAX_AMPLIFICATION))]] = False
     return res.theta, ok

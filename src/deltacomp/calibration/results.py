@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -14,6 +14,7 @@ from ..geometry import DeltaRobot, ErrorParams
 from ._json import _json_safe
 from .frame import InstrumentFrame
 from .identify import Identifiability
+from .kinds import DISTANCE, MEASUREMENT_KINDS, POSITION, MeasurementKind
 from .model import parameter_candidates
 
 __all__ = ["ParameterEstimate", "ResidualStats", "Outlier", "CalibrationResult"]
@@ -56,34 +57,62 @@ class ParameterEstimate:
 
 @dataclass(frozen=True)
 class ResidualStats:
-    """Residual summary: 3-D residual norm of position rows and absolute error of distance rows.
+    """Residual summary by measurement kind: RMS and max over a kind's rows of the size of the
+    row's residual (the 3-D residual norm of a position row, the absolute error of a distance row).
 
     Attributes
     ----------
-    position_rms_mm, position_max_mm : float
-        RMS and max over position rows of ``|predicted - measured|`` (NaN without positions).
-    distance_rms_mm, distance_max_mm : float
-        The same for distance rows.
+    by_kind : dict of str to (float, float)
+        ``(rms_mm, max_mm)`` by kind name, for every registered kind and every kind of the rows
+        (NaN without rows of the kind), in registry order.
+
+    The built-in kinds' are also ``position_rms_mm, position_max_mm, distance_rms_mm,
+    distance_max_mm``.
     """
 
-    position_rms_mm: float
-    position_max_mm: float
-    distance_rms_mm: float
-    distance_max_mm: float
+    by_kind: dict[str, tuple[float, float]]
 
     @classmethod
-    def from_residuals(cls, pos: NDArray, dist: NDArray) -> "ResidualStats":
-        pn = np.linalg.norm(pos, axis=-1) if len(pos) else np.zeros(0)
-        da = np.abs(dist)
-
+    def of(cls, kinds: Sequence[MeasurementKind], residuals: Sequence[NDArray]) -> "ResidualStats":
+        """From the residuals ``(n, n_equations)`` mm of the rows of each of ``kinds``."""
         def rms(v):
             return float(np.sqrt(np.mean(v * v))) if v.size else math.nan
 
-        return cls(rms(pn), float(pn.max()) if pn.size else math.nan, rms(da),
-                   float(da.max()) if da.size else math.nan)
+        stats = {name: (math.nan, math.nan) for name in MEASUREMENT_KINDS}
+        for kind, r in zip(kinds, residuals):
+            e = kind.row_error(r) if len(r) else np.zeros(0)
+            stats[kind.name] = (rms(e), float(e.max()) if e.size else math.nan)
+        return cls(stats)
+
+    @classmethod
+    def from_residuals(cls, pos: NDArray, dist: NDArray) -> "ResidualStats":
+        """From position residuals ``(n, 3)`` and distance residuals ``(m,)`` mm."""
+        return cls.of([POSITION, DISTANCE], [np.asarray(pos).reshape(-1, 3), np.asarray(dist).reshape(-1, 1)])
+
+    def rms_mm(self, kind: MeasurementKind | str) -> float:
+        return self.by_kind.get(kind if isinstance(kind, str) else kind.name, (math.nan, math.nan))[0]
+
+    def max_mm(self, kind: MeasurementKind | str) -> float:
+        return self.by_kind.get(kind if isinstance(kind, str) else kind.name, (math.nan, math.nan))[1]
+
+    position_rms_mm = property(lambda self: self.rms_mm(POSITION))
+    position_max_mm = property(lambda self: self.max_mm(POSITION))
+    distance_rms_mm = property(lambda self: self.rms_mm(DISTANCE))
+    distance_max_mm = property(lambda self: self.max_mm(DISTANCE))
+
+    def describe(self) -> str:
+        """``'positions RMS 0.01 mm, max 0.02 mm; distances RMS ...'`` over the kinds with rows."""
+        return "; ".join(
+            f"{MEASUREMENT_KINDS[name].plural if name in MEASUREMENT_KINDS else name} RMS {r:.4g} mm, max {m:.4g} mm"
+            for name, (r, m) in self.by_kind.items() if not math.isnan(r)
+        )
 
     def to_dict(self) -> dict[str, float | None]:
-        return {k: (None if math.isnan(v) else v) for k, v in self.__dict__.items()}
+        out: dict[str, float | None] = {}
+        for name, (r, m) in self.by_kind.items():
+            out[f"{name}_rms_mm"] = None if math.isnan(r) else r
+            out[f"{name}_max_mm"] = None if math.isnan(m) else m
+        return out
 
 
 @dataclass(frozen=True)
@@ -95,14 +124,14 @@ class Outlier:
     row : str
         Where it came from (file, data row, line).
     kind : str
-        ``'position'`` or ``'distance'``.
+        The name of its measurement kind (``'position'``, ``'distance'``).
     index : int
         0-based index among the rows of its kind.
     residual_mm : float
         ``|predicted - measured|`` at the fit.
     score : float
-        Sum of squared residuals over the robust noise variance (chi-square with 3 or 1 degrees
-        of freedom for an ordinary row).
+        Sum of squared residuals over the robust noise variance (chi-square with as many degrees
+        of freedom as the row has equations, 3 or 1, for an ordinary row).
     """
 
     row: str
@@ -110,6 +139,11 @@ class Outlier:
     index: int
     residual_mm: float
     score: float
+
+
+def _residuals_of(residuals: dict[str, NDArray[np.float64]], kind: MeasurementKind) -> NDArray[np.float64]:
+    r = residuals.get(kind.name, np.zeros((0, kind.n_equations)))
+    return r.reshape((len(r),) + kind.value_shape)
 
 
 @dataclass(frozen=True)
@@ -138,9 +172,13 @@ class CalibrationResult:
     before, after : ResidualStats
         Residuals of the start robot (with the first frame alignment) over all rows, and of the
         calibrated one over the rows of the final fit (outlier rows left out by a robust loss).
+    residuals_mm : dict of str to ndarray
+        ``predicted - measured`` after the fit, ``(n, n_equations)`` mm by kind name (in the
+        order of the measurements' blocks); ``before_residuals_mm`` the same for the start.
     position_residuals_mm : ndarray, (n, 3)
-        ``predicted - measured`` after the fit.
+        The position rows' (also ``before_position_residuals_mm``).
     distance_residuals_mm : ndarray, (m,)
+        The distance rows' (also ``before_distance_residuals_mm``).
     outliers : list of Outlier
     loss : str
     f_scale : float
@@ -162,16 +200,20 @@ class CalibrationResult:
     dof: int
     before: ResidualStats
     after: ResidualStats
-    before_position_residuals_mm: NDArray[np.float64]
-    before_distance_residuals_mm: NDArray[np.float64]
-    position_residuals_mm: NDArray[np.float64]
-    distance_residuals_mm: NDArray[np.float64]
+    before_residuals_mm: dict[str, NDArray[np.float64]]
+    residuals_mm: dict[str, NDArray[np.float64]]
     outliers: list[Outlier]
     loss: str
     f_scale: float
     converged: bool
     message: str
     nfev: int
+
+    # the built-in kinds' residuals in their own shapes ((n, 3) and (m,); empty without such rows)
+    position_residuals_mm = property(lambda self: _residuals_of(self.residuals_mm, POSITION))
+    distance_residuals_mm = property(lambda self: _residuals_of(self.residuals_mm, DISTANCE))
+    before_position_residuals_mm = property(lambda self: _residuals_of(self.before_residuals_mm, POSITION))
+    before_distance_residuals_mm = property(lambda self: _residuals_of(self.before_residuals_mm, DISTANCE))
 
     def parameter(self, name: str) -> ParameterEstimate:
         for p in self.parameters:
@@ -218,16 +260,8 @@ class CalibrationResult:
             f"{'converged' if self.converged else 'NOT converged'}: {self.message}",
         ]
 
-        def fmt(s: ResidualStats) -> str:
-            parts = []
-            if not math.isnan(s.position_rms_mm):
-                parts.append(f"positions RMS {s.position_rms_mm:.4g} mm, max {s.position_max_mm:.4g} mm")
-            if not math.isnan(s.distance_rms_mm):
-                parts.append(f"distances RMS {s.distance_rms_mm:.4g} mm, max {s.distance_max_mm:.4g} mm")
-            return "; ".join(parts)
-
-        lines.append(f"residual before: {fmt(self.before)}")
-        lines.append(f"residual after:  {fmt(self.after)}")
+        lines.append(f"residual before: {self.before.describe()}")
+        lines.append(f"residual after:  {self.after.describe()}")
         for d in idf.dependencies:
             lines.append(f"not identifiable: {d.direction} ({d.acts_as}); {d.fixed} fixed")
         if self.outliers:

@@ -12,9 +12,10 @@ from ..exceptions import ParameterError
 from ..geometry import DeltaRobot
 from ..kinematics import as_batch3
 from .frame import InstrumentFrame
+from .kinds import DISTANCE, POSITION, MeasurementKind, measurement_kind
 from .measurements import Measurements
 
-__all__ = ["SimulatedMeasurements", "simulate_positions", "simulate_distances"]
+__all__ = ["SimulatedMeasurements", "simulate_measurements", "simulate_positions", "simulate_distances"]
 
 
 @dataclass(frozen=True)
@@ -25,7 +26,8 @@ class SimulatedMeasurements:
     ----------
     measurements : Measurements
     true_positions_mm : ndarray, (n, 3) or (m, 2, 3)
-        Exact tool positions of the actual robot (instrument frame for positions).
+        Exact tool positions of the actual robot at the rows' poses (``(n, n_poses, 3)`` for rows
+        of several poses; in the instrument frame when one is given).
     outlier_rows : ndarray of int
         0-based rows replaced by outliers.
     """
@@ -42,6 +44,47 @@ def _outliers(rng: np.random.Generator, n: int, fraction: float) -> NDArray[np.i
     return np.sort(rng.choice(n, k, replace=False)) if k else np.zeros(0, np.int64)
 
 
+def simulate_measurements(
+    kind: MeasurementKind | str,
+    robot: DeltaRobot,
+    *theta: ArrayLike,
+    noise_mm: float = 0.01,
+    rng: np.random.Generator | int | None = None,
+    outlier_fraction: float = 0.0,
+    outlier_mm: tuple[float, float] = (2.0, 8.0),
+    frame: InstrumentFrame | None = None,
+) -> SimulatedMeasurements:
+    """Measurements of a registered ``kind`` (or its name) of the actual ``robot`` at the commanded
+    poses ``theta`` (one ``(n, 3)`` rad array per pose of a row): the kind's prediction from the
+    exact forward kinematics (through the instrument ``frame`` for a kind that sees it), plus
+    normal noise of ``noise_mm`` per measured value; ``outlier_fraction`` of the rows get an extra
+    error (:meth:`MeasurementKind.outlier_offsets`) of a length uniform in ``outlier_mm``."""
+    kind = measurement_kind(kind)
+    rng = np.random.default_rng(rng)
+    if len(theta) != kind.n_poses:
+        raise ParameterError(f"{kind.name} rows need {kind.n_poses} array(s) of commanded angles "
+                             f"({', '.join(kind.theta_arrays)}), got {len(theta)}")
+    poses = [as_batch3(t, name).reshape(-1, 3) for t, name in zip(theta, kind.theta_arrays)]
+    if any(p.shape != poses[0].shape for p in poses):
+        raise ParameterError(f"{' and '.join(kind.theta_arrays)}: shapes "
+                             f"{' and '.join(str(p.shape) for p in poses)} differ")
+    if frame is not None and not kind.sees_frame:
+        raise ParameterError(f"{kind.plural} do not depend on an instrument frame")
+    tool = [robot.forward(p) for p in poses]
+    values = kind.predict(np.stack(tool), frame)
+    if frame is not None:
+        tool = [frame.apply(t) for t in tool]
+    m = values + rng.normal(0.0, noise_mm, values.shape)
+    n = len(poses[0])
+    rows = _outliers(rng, n, outlier_fraction)
+    if rows.size:
+        m[rows] += kind.outlier_offsets(rng, rows.size, outlier_mm)
+    sigma = np.full(n, noise_mm) if noise_mm > 0 else None
+    true = tool[0] if kind.n_poses == 1 else np.stack(tool, axis=1)
+    return SimulatedMeasurements(Measurements(rows=[kind.rows(*poses, values=kind.natural(m), sigma=sigma)]),
+                                 true, rows)
+
+
 def simulate_positions(
     robot: DeltaRobot,
     theta: ArrayLike,
@@ -56,19 +99,8 @@ def simulate_positions(
     forward kinematics, optionally moved into an instrument ``frame``, plus normal noise of
     ``noise_mm`` per coordinate; ``outlier_fraction`` of the rows get an extra error of a random
     direction and a length uniform in ``outlier_mm``."""
-    rng = np.random.default_rng(rng)
-    th = as_batch3(theta, "theta").reshape(-1, 3)
-    T = robot.forward(th)
-    if frame is not None:
-        T = frame.apply(T)
-    m = T + rng.normal(0.0, noise_mm, T.shape)
-    rows = _outliers(rng, len(th), outlier_fraction)
-    if rows.size:
-        d = rng.normal(size=(rows.size, 3))
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        m[rows] += d * rng.uniform(*outlier_mm, rows.size)[:, None]
-    sigma = np.full(len(th), noise_mm) if noise_mm > 0 else None
-    return SimulatedMeasurements(Measurements.from_positions(th, m, sigma), T, rows)
+    return simulate_measurements(POSITION, robot, theta, noise_mm=noise_mm, rng=rng,
+                                 outlier_fraction=outlier_fraction, outlier_mm=outlier_mm, frame=frame)
 
 
 def simulate_distances(
@@ -84,16 +116,5 @@ def simulate_distances(
     """Distance measurements between the tool positions of the actual ``robot`` at ``theta_a``
     and ``theta_b`` (rad), with normal noise ``noise_mm`` and optional outliers (a signed error of
     a length uniform in ``outlier_mm``)."""
-    rng = np.random.default_rng(rng)
-    ta = as_batch3(theta_a, "theta_a").reshape(-1, 3)
-    tb = as_batch3(theta_b, "theta_b").reshape(-1, 3)
-    if ta.shape != tb.shape:
-        raise ParameterError(f"theta_a and theta_b: shapes {ta.shape} and {tb.shape} differ")
-    TA, TB = robot.forward(ta), robot.forward(tb)
-    d = np.linalg.norm(TA - TB, axis=-1) + rng.normal(0.0, noise_mm, len(ta))
-    rows = _outliers(rng, len(ta), outlier_fraction)
-    if rows.size:
-        d[rows] += rng.choice([-1.0, 1.0], rows.size) * rng.uniform(*outlier_mm, rows.size)
-    sigma = np.full(len(ta), noise_mm) if noise_mm > 0 else None
-    return SimulatedMeasurements(Measurements.from_distances(ta, tb, d, sigma),
-                                 np.stack([TA, TB], axis=1), rows)
+    return simulate_measurements(DISTANCE, robot, theta_a, theta_b, noise_mm=noise_mm, rng=rng,
+                                 outlier_fraction=outlier_fraction, outlier_mm=outlier_mm)
