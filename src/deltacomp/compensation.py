@@ -44,6 +44,8 @@ __all__ = [
     "PREDICTORS",
     "COMPENSATION_REASONS",
     "CompensationResult",
+    "CompensationOutcome",
+    "COMPENSATION_COLUMNS",
     "compensate",
     "reached_exact",
     "FitBasis",
@@ -68,6 +70,16 @@ COMPENSATION_REASONS: dict[int, str] = {
     5: "the actual robot cannot reach the desired point (its own inverse has no solution)",
 }
 _WORKSPACE_REASONS = (2, 3, 5)
+#: Reason of a point whose compensation converged but whose command the actual robot cannot
+#: assume (:meth:`CompensationOutcome.reasons`).
+CANNOT_ASSUME = "the actual robot cannot assume the compensated command (exact model)"
+
+#: Columns of :meth:`CompensationOutcome.to_columns` (``deltacomp compensate`` writes them after
+#: the input columns).
+COMPENSATION_COLUMNS: tuple[str, ...] = (
+    "theta1_nominal_deg", "theta2_nominal_deg", "theta3_nominal_deg",
+    "theta1_deg", "theta2_deg", "theta3_deg",
+    "error_before_mm", "residual_mm", "iterations", "converged")
 
 Predictor = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
@@ -145,6 +157,34 @@ class CompensationResult:
             out.append((ix, code, COMPENSATION_REASONS[code]))
         return out
 
+    @property
+    def workspace_failures_only(self) -> bool:
+        """True if every failing point failed for a workspace reason (2, 3, 5; also when none
+        failed): :meth:`raise_if_failed` then raises :class:`~deltacomp.UnreachableError`, else
+        :class:`~deltacomp.ConvergenceError`."""
+        return set(int(c) for c in np.unique(self.reason[self.failed])) <= set(_WORKSPACE_REASONS)
+
+    def outcome(self, robot: DeltaRobot | None = None) -> "CompensationOutcome":
+        """What the commands achieve, as a :class:`CompensationOutcome`.
+
+        With the actual ``robot``, evaluated with its exact model whatever the predictor: the
+        error of the uncompensated (nominal) command, and where the compensated command really
+        puts the tool, so it shows what a predictor really achieves. Without it, the
+        predictor's own :attr:`error_before` and :attr:`residual` (e.g. a measured error map,
+        when no model of the actual robot exists). The residual is NaN where no command exists
+        or the actual robot cannot assume it.
+        """
+        have = np.isfinite(self.theta).all(axis=-1)
+        if robot is None:
+            before, after = self.error_before, self.residual.copy()
+        else:
+            before = position_error(robot, self.points, "exact", unreachable="nan")
+            after = reached_exact(robot, np.where(np.isfinite(self.theta), self.theta, 0.0)) - self.points
+        after[~have] = np.nan
+        cannot = self.converged & ~np.isfinite(after).all(axis=-1)
+        return CompensationOutcome(result=self, error_before=before, residual=after,
+                                   cannot_assume=cannot, exact=robot is not None)
+
     def raise_if_failed(self, *, limit: int = 5) -> None:
         """Raise for failing points, naming the first ``limit`` indices, points and reasons.
 
@@ -164,14 +204,73 @@ class CompensationResult:
         total = int(self.converged.size)
         msg = (f"{count} of {total} point(s) not compensated (predictor {self.predictor!r}, tol "
                f"{self.tol:g} mm); first: " + " | ".join(parts))
-        codes = set(int(c) for c in np.unique(self.reason[self.failed]))
-        if codes <= set(_WORKSPACE_REASONS):
+        if self.workspace_failures_only:
             raise UnreachableError(msg, indices=[f[0] for f in fails],
                                    reasons=[f[2] for f in fails], count=count)
         err = ConvergenceError(msg)
         err.indices = [f[0] for f in fails]  # type: ignore[attr-defined]
         err.count = count  # type: ignore[attr-defined]
         raise err
+
+
+@dataclass(frozen=True)
+class CompensationOutcome:
+    """What the commands of a :class:`CompensationResult` achieve
+    (:meth:`CompensationResult.outcome`); leading shape ``(...)`` as the result's.
+
+    Attributes
+    ----------
+    result : CompensationResult
+    error_before : ndarray, (..., 3), mm
+        Error of the uncompensated command.
+    residual : ndarray, (..., 3), mm
+        Reached minus desired point with the compensated command; NaN where no command exists
+        or the actual robot cannot assume it.
+    cannot_assume : ndarray of bool, (...)
+        Converged, but the actual robot cannot assume the command (its exact forward has no
+        solution there).
+    exact : bool
+        True if evaluated with the actual robot's exact model, False if these are the
+        predictor's own numbers.
+    """
+
+    result: CompensationResult
+    error_before: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    cannot_assume: NDArray[np.bool_]
+    exact: bool
+
+    @property
+    def ok(self) -> NDArray[np.bool_]:
+        """Converged and the actual robot can assume the command (...)."""
+        return self.result.converged & ~self.cannot_assume
+
+    @property
+    def failed(self) -> NDArray[np.bool_]:
+        """``~ok`` (...)."""
+        return ~self.ok
+
+    def reasons(self) -> NDArray[np.object_]:
+        """Why each point failed (...): the :data:`COMPENSATION_REASONS` text of its code, or
+        :data:`CANNOT_ASSUME`; ``'converged'`` for the others."""
+        text = np.array([COMPENSATION_REASONS[int(c)] for c in self.result.reason.reshape(-1)],
+                        dtype=object).reshape(self.result.reason.shape)
+        text[self.cannot_assume] = CANNOT_ASSUME
+        return text
+
+    def to_columns(self) -> tuple[list[str], list[NDArray]]:
+        """:data:`COMPENSATION_COLUMNS` and one 1-D array per column (the points flattened in
+        C order): the nominal and the compensated driving angles (deg), the lengths of
+        :attr:`error_before` and :attr:`residual` (mm), the iterations, and ``converged``
+        (``'true'`` where :attr:`ok`, else ``'false'``)."""
+        r = self.result
+        nom = np.degrees(r.theta_nominal).reshape(-1, 3)
+        cmd = np.degrees(r.theta).reshape(-1, 3)
+        arrays = [nom[:, 0], nom[:, 1], nom[:, 2], cmd[:, 0], cmd[:, 1], cmd[:, 2],
+                  np.linalg.norm(self.error_before, axis=-1).reshape(-1),
+                  np.linalg.norm(self.residual, axis=-1).reshape(-1),
+                  np.asarray(r.iterations).reshape(-1), np.where(self.ok, "true", "false").reshape(-1)]
+        return list(COMPENSATION_COLUMNS), arrays
 
 
 # --------------------------------------------------------------------------- helpers

@@ -1,32 +1,50 @@
-"""CSV and file I/O: validated reading with row/column messages, atomic writing.
+"""CSV, JSON and file I/O: validated reading with row/column messages, atomic writing.
 
 CSV files may start with comment lines beginning with ``#``; the first other line is the header.
 Data rows are numbered from 1 (the first row after the header) in every message, and the file's
 line number is given too.
+
+Every file deltacomp writes goes through :func:`atomic_write_bytes` (text: :func:`atomic_write_text`,
+CSV: :func:`write_csv`, JSON: :func:`write_json`, figures: :func:`deltacomp.plotting.save_figure`):
+a temporary file ``.NAME.XXXXXXXX.tmp`` beside it, then a rename, so a failure (or Ctrl-C) never
+leaves a partial or overwritten file. A folder of outputs is written the same way by
+:class:`OutputFolder` (temporary sibling folder ``.NAME.XXXXXXXX.tmp``). A temporary that a killed
+process left behind is recognisable by that name; deltacomp never deletes one it did not create.
+JSON is written by one encoder, :func:`json_safe` / :func:`to_json`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
+import json
 import math
 import os
+import shutil
+import signal
 import sys
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .exceptions import InputFileError
+from .exceptions import DeltaCompError, InputFileError
 
 __all__ = [
     "CsvTable",
     "read_csv",
     "write_csv",
     "atomic_write_text",
+    "atomic_write_bytes",
+    "json_safe",
+    "to_json",
+    "write_json",
+    "OutputFolder",
     "format_number",
     "parse_toml",
     "read_toml_text",
@@ -203,23 +221,49 @@ def check_output_file(path: str | Path) -> Path:
     return directory
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` (``'-'``: standard output) via a temporary file and a rename,
-    so a failure never leaves a partial or overwritten file."""
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold Ctrl-C (SIGINT) back during the renames that put outputs into place, so an interrupt
+    cannot leave a folder half-replaced; a SIGINT that came meanwhile is delivered right after
+    (``KeyboardInterrupt`` with Python's default handler). Only the main thread can do this, and
+    only when the current handler is known to Python; otherwise the block runs unprotected."""
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or previous is None:
+        yield
+        return
+    received: list[int] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            signal.raise_signal(signal.SIGINT)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` (``'-'``: standard output) via a temporary file
+    ``.NAME.XXXXXXXX.tmp`` in the same folder and a rename, so a failure never leaves a partial
+    or overwritten file. The file gets the mode a plain ``open()`` would give it."""
     if str(path) == "-":
-        sys.stdout.write(text)
         sys.stdout.flush()
+        sys.stdout.buffer.write(data)
+        sys.stdout.buffer.flush()
         return
     p = Path(path)
     directory = check_output_file(p)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
     try:
         # mkstemp creates 0600; give the file the mode a plain open() would (0666 & ~umask)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
         os.replace(tmp, p)
     except BaseException:
         try:
@@ -227,6 +271,146 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         except OSError:
             pass
         raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8, newlines as given) to ``path`` (``'-'``: standard output) with
+    :func:`atomic_write_bytes`."""
+    if str(path) == "-":
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+# --------------------------------------------------------------------------- JSON
+def _json_key(k: Any) -> Any:
+    if isinstance(k, np.generic):
+        k = k.item()
+    return k if k is None or isinstance(k, (str, int, float, bool)) else str(k)
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` in plain JSON types, the one convention of every JSON file deltacomp writes:
+    dicts (keys that JSON cannot take become ``str``), lists and tuples recursively; numpy
+    arrays to lists and numpy scalars to Python numbers and booleans; paths to ``str``; every
+    non-finite float (NaN, inf) to ``None`` (``null``: JSON has no NaN); anything else as it is."""
+    if isinstance(obj, dict):
+        return {_json_key(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    return obj
+
+
+def to_json(obj: Any, *, indent: int | None = 2) -> str:
+    """``obj`` as JSON text (after :func:`json_safe`; no trailing newline)."""
+    return json.dumps(json_safe(obj), indent=indent, allow_nan=False)
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    """Write ``obj`` as JSON (:func:`to_json`, two-space indent, a final newline) atomically."""
+    atomic_write_text(path, to_json(obj) + "\n")
+
+
+# --------------------------------------------------------------------------- output folders
+class OutputFolder:
+    """Write a folder of outputs atomically: everything goes into a temporary sibling folder
+    :attr:`path` (``.NAME.XXXXXXXX.tmp``), which :meth:`commit` renames into place; on failure
+    (:meth:`abort`, or an exception in a ``with`` block) it is removed and nothing partial is
+    left. Ctrl-C is held back during the renames of :meth:`commit`.
+
+    Parameters
+    ----------
+    target : path
+        The output folder. Its parent must exist, and it must not be something else than a
+        folder.
+    merge : bool
+        False (default): the folder is one result. A non-empty existing ``target`` is refused
+        unless ``overwrite``, and then replaced as a whole (moved aside to ``.NAME.XXXXXXXX.old``,
+        which is removed after the new folder is in place). True: a new ``target`` is created by
+        one rename; into an existing one each written file is moved (replacing a file of that
+        name), other files are kept.
+    overwrite : bool
+        Replace a non-empty ``target`` (``merge=False`` only).
+    hint : str
+        What the refusal of a non-empty ``target`` suggests.
+    """
+
+    def __init__(self, target: str | Path, *, merge: bool = False, overwrite: bool = False,
+                 hint: str = "overwrite=True replaces it"):
+        self.target = Path(target)
+        parent = self.target.parent if str(self.target.parent) else Path(".")
+        if not parent.is_dir():
+            raise DeltaCompError(f"{self.target}: the parent folder {parent} does not exist")
+        self.merge, self.overwrite, self.hint = merge, overwrite, hint
+        self._check()
+        self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".tmp", dir=parent))
+
+    def _check(self) -> None:
+        t = self.target
+        if t.exists() or t.is_symlink():
+            if not t.is_dir():
+                raise DeltaCompError(f"{t}: exists and is not a folder")
+            if not self.merge and not self.overwrite and any(t.iterdir()):
+                raise DeltaCompError(f"{t}: folder exists and is not empty ({self.hint})")
+
+    def commit(self) -> None:
+        """Put the written files into place (see the class); the temporary folder is gone after."""
+        self._check()
+        t, tmp = self.target, self.path
+        # mkdtemp creates 0700; give the folder the mode a plain mkdir would (0777 & ~umask)
+        os.chmod(tmp, 0o777 & ~_umask())
+        old, placed = None, False
+        try:
+            with _sigint_deferred():
+                if self.merge and t.exists():
+                    for f in sorted(tmp.iterdir()):
+                        os.replace(f, t / f.name)
+                    tmp.rmdir()
+                    return
+                if t.exists():
+                    if any(t.iterdir()):
+                        old = Path(tempfile.mkdtemp(prefix=f".{t.name}.", suffix=".old", dir=t.parent))
+                        os.rmdir(old)
+                        os.rename(t, old)
+                    else:
+                        os.rmdir(t)
+                try:
+                    os.rename(tmp, t)
+                except BaseException:
+                    if old is not None:  # put the old folder back
+                        os.rename(old, t)
+                    raise
+                placed = True
+        finally:  # also when a held-back Ctrl-C is delivered at the end of the block
+            if placed and old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+
+    def abort(self) -> None:
+        """Remove the temporary folder and everything written into it."""
+        shutil.rmtree(self.path, ignore_errors=True)
+
+    def __enter__(self) -> "OutputFolder":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
+            return
+        try:
+            self.commit()
+        except BaseException:
+            self.abort()
+            raise
 
 
 def write_csv(

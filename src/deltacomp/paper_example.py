@@ -19,10 +19,6 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,8 +37,8 @@ from .compensation import (
 from .error_models import MODELS, parameter_names, position_error, transfer_coefficients
 from .exceptions import DeltaCompError
 from .geometry import DeltaRobot
-from .io import read_csv, write_csv
-from .kinematics import DEFAULT_MAX_AMPLIFICATION, amplification, solve_inverse
+from .io import OutputFolder, atomic_write_bytes, atomic_write_text, read_csv, write_csv, write_json
+from .kinematics import DEFAULT_MAX_AMPLIFICATION, pose_amplification, solve_inverse
 from .trajectory import paper_times, paper_trajectory
 from .workspace import singular_sphere
 
@@ -218,6 +214,11 @@ class PaperExample:
             }
         return out
 
+    def to_dict(self) -> dict[str, object]:
+        """The content of ``summary.json``: :meth:`summary` (one entry per model) and
+        ``singularity`` (:meth:`singularity`)."""
+        return {**self.summary(), "singularity": self.singularity()}
+
     def singularity(self, max_amplification: float = DEFAULT_MAX_AMPLIFICATION) -> dict[str, object]:
         """How far the path stays from the parallel (type-II) singularities of the nominal robot
         (the ``singularity`` entry of ``summary.json``).
@@ -239,7 +240,7 @@ class PaperExample:
         nominal = self.robot.nominal()
         ch = nominal.chains()
         P, t = self.ideal, self.t_s
-        amp = amplification(P, self.theta_nominal, ch)
+        amp = pose_amplification(P, self.theta_nominal, ch)
         k = int(np.argmax(amp.length))
         out: dict[str, object] = {
             "robot": "nominal (the paper's geometry, without Table 2's errors)",
@@ -272,7 +273,7 @@ class PaperExample:
         inv = solve_inverse(ray, ch)
         ok = inv.reachable
         ray_amp = np.full(len(ray), np.inf)
-        ray_amp[ok] = amplification(ray[ok], inv.theta[ok], ch).length
+        ray_amp[ok] = pose_amplification(ray[ok], inv.theta[ok], ch).length
         over = np.flatnonzero(~(ray_amp <= max_amplification))
         thr = float(dist[j] - steps[over[0]]) if over.size else 0.0
         out.update({
@@ -771,45 +772,26 @@ def write_paper_outputs(ex: PaperExample, out_dir: str | Path) -> list[Path]:
     """Write :data:`OUTPUT_FILES` into ``out_dir`` and return their paths.
 
     Everything is rendered into a temporary folder beside ``out_dir`` first and then moved into
-    place, so a failure leaves no partial output. A new ``out_dir`` is created by one rename; in
-    an existing one only these files are replaced (each by a rename), other files are kept.
+    place (:class:`deltacomp.io.OutputFolder` with ``merge=True``), so a failure leaves no
+    partial output. A new ``out_dir`` is created by one rename; in an existing one only these
+    files are replaced (each by a rename), other files are kept.
     """
     out = Path(out_dir)
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise DeltaCompError(f"{out}: the parent folder {parent} does not exist")
-    if out.exists() and not out.is_dir():
-        raise DeltaCompError(f"{out}: exists and is not a folder")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent))
-    try:
+    with OutputFolder(out, merge=True) as folder:
+        tmp = folder.path
         figs = _figures(ex)
         pngs = {}
         for name, fig in figs.items():
             png, svg = _png_svg(fig)
             pngs[name] = png
-            (tmp / f"{name}.png").write_bytes(png)
-            (tmp / f"{name}.svg").write_bytes(svg)
+            atomic_write_bytes(tmp / f"{name}.png", png)
+            atomic_write_bytes(tmp / f"{name}.svg", svg)
         for kind, fname in (("paper", "appendix_a.csv"), ("exact", "appendix_a_exact.csv")):
             cols, rows = ex.appendix_table(kind)
             write_csv(tmp / fname, cols, rows)  # header first; report.html says what each holds
-        summary = {**ex.summary(), "singularity": ex.singularity()}
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        (tmp / "report.html").write_text(_report_html(ex, pngs), encoding="utf-8")
+        write_json(tmp / "summary.json", ex.to_dict())
+        atomic_write_text(tmp / "report.html", _report_html(ex, pngs))
         missing = [f for f in OUTPUT_FILES if not (tmp / f).is_file()]
         if missing:  # pragma: no cover - a programming error
             raise DeltaCompError(f"internal error: {missing} not written")
-        umask = os.umask(0)
-        os.umask(umask)
-        for f in OUTPUT_FILES:  # temporary files are private; give the usual permissions
-            os.chmod(tmp / f, 0o666 & ~umask)
-        if not out.exists():
-            os.chmod(tmp, 0o777 & ~umask)
-            os.rename(tmp, out)
-        else:
-            for f in OUTPUT_FILES:
-                os.replace(tmp / f, out / f)
-            tmp.rmdir()
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return [out / f for f in OUTPUT_FILES]

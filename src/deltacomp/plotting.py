@@ -17,14 +17,29 @@ __all__ = ["plot_frame", "save_figure", "plot_transfer_coefficients", "plot_tota
 
 def save_figure(fig, path: str | Path, *, svg: bool = True) -> list[Path]:
     """Save ``fig`` to ``path`` (its suffix decides the format) and, with ``svg``, a ``.svg``
-    beside a ``.png``. Returns the files written."""
+    beside a ``.png``, each atomically (:func:`deltacomp.io.atomic_write_bytes`). Returns the
+    files written."""
+    import io as _io
+
+    from matplotlib import rcParams
+
+    from .io import atomic_write_bytes
+
     p = Path(path)
-    fig.savefig(p, dpi=120, bbox_inches="tight")
+    svg = svg and p.suffix.lower() == ".png"
+    fmt = p.suffix[1:].lower()
+    if not fmt:  # as matplotlib does for a name without a suffix: its default format, appended
+        fmt = rcParams["savefig.format"]
+        p = p.with_name(p.name.rstrip(".") + "." + fmt)
     out = [p]
-    if svg and p.suffix.lower() == ".png":
-        q = p.with_suffix(".svg")
-        fig.savefig(q, bbox_inches="tight")
-        out.append(q)
+    files = [(p, fmt, {"dpi": 120})]
+    if svg:
+        files.append((p.with_suffix(".svg"), "svg", {}))
+        out.append(files[-1][0])
+    for f, kind, opts in files:  # rendered in memory, each file written atomically
+        buf = _io.BytesIO()
+        fig.savefig(buf, format=kind, bbox_inches="tight", **opts)
+        atomic_write_bytes(f, buf.getvalue())
     return out
 
 

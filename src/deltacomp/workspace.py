@@ -48,8 +48,8 @@ from .kinematics import (
     DEFAULT_MAX_AMPLIFICATION,
     REASONS,
     Amplification,
-    amplification,
-    conditioning,
+    pose_amplification,
+    pose_conditioning,
     loop_vectors,
     solve_inverse,
 )
@@ -418,6 +418,41 @@ class WorkspaceMap:
         out["unreachable_by_reason"] = counts
         return out
 
+    def to_columns(self) -> tuple[list[str], list[NDArray]]:
+        """One row per grid point (``grid.csv`` of ``deltacomp workspace``), in grid order:
+        ``x_mm, y_mm, z_mm, reachable`` (true/false), the per-chain ``reason1..3``, the commanded
+        ``theta1_deg..theta3_deg``, the conditioning (``cond, sigma_min_mm_per_rad,
+        sigma_max_mm_per_rad, parallel, serial``), ``amplification_mm_per_mm,
+        amplification_mm_per_rad``, ``near_singular`` (true/false, empty where unreachable) and
+        ``parallel_signed``. Returns the names and one 1-D array per name."""
+        p = self.points.reshape(-1, 3)
+        ok = self.reachable.reshape(-1)
+        reason = self.reason.reshape(-1, 3)
+        th = np.degrees(self.theta.reshape(-1, 3))
+        names = ["x_mm", "y_mm", "z_mm", "reachable", "reason1", "reason2", "reason3",
+                 "theta1_deg", "theta2_deg", "theta3_deg", "cond",
+                 "sigma_min_mm_per_rad", "sigma_max_mm_per_rad", "parallel", "serial",
+                 "amplification_mm_per_mm", "amplification_mm_per_rad",
+                 "near_singular", "parallel_signed"]
+        arrays = [p[:, 0], p[:, 1], p[:, 2], np.where(ok, "true", "false"),
+                  reason[:, 0], reason[:, 1], reason[:, 2], th[:, 0], th[:, 1], th[:, 2]]
+        arrays += [getattr(self, f).reshape(-1) for f in ("cond", "sigma_min", "sigma_max", "parallel", "serial")]
+        ns = self.near_singular.reshape(-1)
+        arrays += [self.amplification.length.reshape(-1), self.amplification.joint.reshape(-1),
+                   np.where(ok, np.where(ns, "true", "false"), ""),  # empty where unreachable
+                   self.parallel_signed.reshape(-1)]
+        return names, arrays
+
+    def to_dict(self) -> dict[str, Any]:
+        """:meth:`summary` preceded by what its codes and columns mean (``reason_codes``,
+        ``cond``, ``parallel_signed``); JSON-ready with :func:`deltacomp.io.to_json`."""
+        return {"reason_codes": {str(k): v for k, v in REASONS.items()},
+                "cond": "condition number of dT/dtheta",
+                "parallel_signed": "determinant of the unit driven-arm directions, positive in the "
+                                   "working assembly mode, negative in the other (reason 4), 0 at a "
+                                   "type-II singularity; NaN where a chain cannot reach the point",
+                **self.summary()}
+
 
 def workspace_map(robot: DeltaRobot, grid: GridSpec | str, *,
                   max_amplification: float = DEFAULT_MAX_AMPLIFICATION) -> WorkspaceMap:
@@ -452,10 +487,10 @@ def workspace_map(robot: DeltaRobot, grid: GridSpec | str, *,
     length, joint = np.full(shape, np.nan), np.full(shape, np.nan)
     signed = np.full(shape, np.nan)
     if ok.any():
-        c = conditioning(pts[ok], inv.theta[ok], ch)
+        c = pose_conditioning(pts[ok], inv.theta[ok], ch)
         for k in cond:
             cond[k][ok] = getattr(c, k)
-        amp = amplification(pts[ok], inv.theta[ok], ch)
+        amp = pose_amplification(pts[ok], inv.theta[ok], ch)
         length[ok], joint[ok] = amp.length, amp.joint
         signed[ok] = signed_parallel(pts[ok], inv.theta[ok], ch)
     other = (inv.reason == 4).all(axis=-1)

@@ -14,7 +14,7 @@ from ..io import CsvTable, check_output_file, read_csv
 from ..kinematics import (
     DEFAULT_MAX_AMPLIFICATION,
     FORWARD_REASONS,
-    amplification,
+    pose_amplification as kin_pose_amplification,
     describe_chain_reasons,
 )
 
@@ -146,7 +146,7 @@ def pose_amplification(robot: DeltaRobot, pts: NDArray, theta: NDArray, ok: NDAr
     with their driving angles ``theta (n, 3)`` rad; NaN elsewhere."""
     out = np.full(len(pts), np.nan)
     if ok.any():
-        out[ok] = amplification(pts[ok], theta[ok], robot.chains()).length
+        out[ok] = kin_pose_amplification(pts[ok], theta[ok], robot.chains()).length
     return out
 
 

@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -29,8 +28,8 @@ from ..calibration import (
     simulate_positions,
 )
 from ..exceptions import DeltaCompError, InputFileError, ParameterError
-from ..io import atomic_write_text, columns_from_arrays, read_csv, write_csv
-from ..kinematics import amplification
+from ..io import atomic_write_text, columns_from_arrays, read_csv, to_json, write_csv
+from ..kinematics import pose_amplification
 from ._common import THETA_COLUMNS, add_robot_option, add_singular_options, check_outputs, robot_from_args
 
 PAIR_COLUMNS = DISTANCE_COLUMNS[:6]  # thetaA1_deg..thetaA3_deg, thetaB1_deg..thetaB3_deg
@@ -244,7 +243,7 @@ def run_fit(args: argparse.Namespace) -> int:
         from ..plotting import plot_calibration
 
         fig = plot_calibration(res)
-    text = json.dumps(report, indent=2, allow_nan=False)
+    text = to_json(report)
     # everything computed: write
     res.robot.to_toml(args.out)
     written = [args.out]
@@ -279,7 +278,7 @@ def _near_singular_poses(robot, meas, limit_x: float, *, listed: int = 5) -> dic
     fw = robot.solve_forward(th)
     amp = np.full(len(th), np.inf)  # refused by the forward (reason 4): near singular
     ok = fw.reachable
-    amp[ok] = amplification(fw.points[ok], th[ok], robot.chains()).length
+    amp[ok] = pose_amplification(fw.points[ok], th[ok], robot.chains()).length
     n, m = meas.n_positions, meas.n_distances
     kinds = ["position row"] * n + ["distance row (pose A)"] * m + ["distance row (pose B)"] * m
     rows = list(range(1, n + 1)) + list(range(1, m + 1)) * 2
@@ -321,7 +320,7 @@ def run_plan(args: argparse.Namespace) -> int:
         rows = [[k + 1, *map(float, deg[k]), *map(float, plan.points[k])] for k in range(n)]
         header = ["pose", *THETA_COLUMNS, "x_nominal_mm", "y_nominal_mm", "z_nominal_mm"]
         how = "measure the tool at these commanded angles"
-    text = json.dumps(plan.to_dict(), indent=2, allow_nan=False) if args.report else None
+    text = to_json(plan.to_dict()) if args.report else None
     write_csv(args.out, header, rows)
     if text is not None:
         atomic_write_text(args.report, text + "\n")
@@ -357,11 +356,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise ParameterError(f"--noise-mm must be >= 0, got {args.noise_mm}")
     frame = None
     if args.frame_mm is not None or args.frame_deg is not None:
-        from scipy.spatial.transform import Rotation
-
-        R = Rotation.from_euler("xyz", args.frame_deg or [0, 0, 0], degrees=True).as_matrix()
-        t = np.asarray(args.frame_mm or [0, 0, 0], float)
-        frame = InstrumentFrame(np.concatenate([R.T @ t, np.zeros(3)]), R)
+        frame = InstrumentFrame.from_euler_deg(args.frame_mm or [0, 0, 0], args.frame_deg or [0, 0, 0])
     what = f"robot {args.robot}, noise {args.noise_mm} mm per coordinate, seed {args.seed}"
     distances = args.distances is not None or theta_pairs is not None
     if distances:

@@ -11,14 +11,12 @@ import argparse
 
 import numpy as np
 
-from ..compensation import COMPENSATION_REASONS, PREDICTORS, CompensationResult, compensate, reached_exact
-from ..error_models import position_error
+from ..compensation import COMPENSATION_COLUMNS, PREDICTORS, CompensationResult, compensate
 from ..exceptions import ConvergenceError, UnreachableError
 from ..geometry import DeltaRobot
 from ..io import CsvTable, columns_from_arrays, write_csv
 from ._common import (
     SINGULAR_COLUMNS,
-    THETA_COLUMNS,
     add_io_options,
     add_robot_option,
     add_singular_options,
@@ -30,9 +28,7 @@ from ._common import (
     singular_rows_error,
 )
 
-NOMINAL_COLUMNS = ["theta1_nominal_deg", "theta2_nominal_deg", "theta3_nominal_deg"]
-OUTPUT_COLUMNS = NOMINAL_COLUMNS + THETA_COLUMNS + [
-    "error_before_mm", "residual_mm", "iterations", "converged"]
+OUTPUT_COLUMNS = list(COMPENSATION_COLUMNS)
 
 
 def add_predictor_options(p: argparse.ArgumentParser) -> None:
@@ -87,7 +83,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _failure_error(table: CsvTable, pts: np.ndarray, res: CompensationResult, bad: np.ndarray,
-                   why: dict[int, str], limit: int = 5):
+                   why: np.ndarray, limit: int = 5):
     rows = np.flatnonzero(bad)
     parts = []
     for r in rows[:limit]:
@@ -98,8 +94,7 @@ def _failure_error(table: CsvTable, pts: np.ndarray, res: CompensationResult, ba
            + "\n  ".join(parts)
            + "\n(no output written; --allow-failures writes them with converged=false and a "
            "'reason' column)")
-    codes = {int(res.reason[r]) for r in rows if res.failed[r]}  # 0: cannot assume the command
-    cls = UnreachableError if codes <= {2, 3, 5} else ConvergenceError
+    cls = UnreachableError if res.workspace_failures_only else ConvergenceError
     return cls(msg)
 
 
@@ -116,16 +111,10 @@ def run_compensate(args: argparse.Namespace) -> int:
     predictor = emap.predictor() if emap is not None else predictor_from_args(args, robot)
     res = compensate(robot, pts, predictor, tol=args.tol_mm, max_iter=args.max_iter,
                      on_failure="report")
-    if emap is not None:  # no model of the actual robot: the map's own predictions
-        before, after = res.error_before, res.residual.copy()
-    else:  # what the actual robot really does (exact model), before and after
-        before = position_error(robot, pts, "exact", unreachable="nan")
-        after = reached_exact(robot, np.where(np.isfinite(res.theta), res.theta, 0.0)) - pts
-    after[~np.isfinite(res.theta).all(axis=-1)] = np.nan
-    why = {int(r): COMPENSATION_REASONS[int(res.reason[r])] for r in np.flatnonzero(res.failed)}
-    cannot = res.converged & ~np.isfinite(after).all(axis=-1)
-    for r in np.flatnonzero(cannot):
-        why[int(r)] = "the actual robot cannot assume the compensated command (exact model)"
+    # what the actual robot really does (exact model), before and after; with an error map (no
+    # model of the actual robot) the map's own predictions
+    out = res.outcome(robot if emap is None else None)
+    why = out.reasons()
     # near a parallel singularity the robot is not controlled: the pose it takes at the desired
     # point (the actual robot with the command; the nominal pose where no command exists)
     limit = max_amplification(args)
@@ -136,21 +125,15 @@ def run_compensate(args: argparse.Namespace) -> int:
     singular = amp > limit
     if singular.any() and not args.allow_singular:
         raise singular_rows_error(table, singular, pts, amp, limit)
-    bad = res.failed | cannot
-    if bad.any() and not args.allow_failures:
-        raise _failure_error(table, pts, res, bad, why)
-    nom_deg = np.degrees(res.theta_nominal)
-    cmd_deg = np.degrees(res.theta)
-    arrays = [nom_deg[:, 0], nom_deg[:, 1], nom_deg[:, 2], cmd_deg[:, 0], cmd_deg[:, 1],
-              cmd_deg[:, 2], np.linalg.norm(before, axis=-1), np.linalg.norm(after, axis=-1),
-              res.iterations, np.where(res.converged & ~cannot, "true", "false")]
-    names = list(OUTPUT_COLUMNS)
+    if out.failed.any() and not args.allow_failures:
+        raise _failure_error(table, pts, res, out.failed, why)
+    names, arrays = out.to_columns()
     if emap is not None:
         names.append("inside_measured_region")
         arrays.append(np.where(emap.inside(pts), "true", "false"))
     if args.allow_failures:
         names.append("reason")
-        arrays.append(np.array([why.get(r, "converged") for r in range(len(pts))], dtype=object))
+        arrays.append(why)
     if args.allow_singular:
         names += SINGULAR_COLUMNS
         arrays += [amp, np.where(singular, "true", "false")]

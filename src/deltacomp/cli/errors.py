@@ -8,7 +8,6 @@ and defaults ``--robot`` to ``paper-table2`` (the paper's robot with Table 2's e
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from ..error_models import (
 from ..exceptions import DeltaCompError, SingularPoseError
 from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot
 from ..parameters import REGISTRY
-from ..io import CsvTable, columns_from_arrays, write_csv
+from ..io import CsvTable, columns_from_arrays, to_json, write_csv
 from ..sensitivity import EXACT_METHODS, check_source, clearance_worst_case, rank_sources
 from ._common import (
     ALLOW_UNREACHABLE_HINT,
@@ -388,7 +387,7 @@ def run_sources(args: argparse.Namespace) -> int:
         raise _singular_rows(table, exc) from None
     if args.json:
         d = {"robot": str(args.robot), "input": table.source, **R.to_dict()}
-        print(json.dumps(d, indent=2))
+        print(to_json(d))
         return 0
     print(_sources_table(R, str(args.robot), table.source))
     return 0

@@ -4,20 +4,12 @@
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from ..exceptions import DeltaCompError
-from ..io import columns_from_arrays, write_csv
-from ..kinematics import DEFAULT_MAX_AMPLIFICATION, REASONS
+from ..io import OutputFolder, columns_from_arrays, write_csv, write_json
+from ..kinematics import DEFAULT_MAX_AMPLIFICATION
 from ._common import POINT_COLUMNS, add_robot_option, read_points, robot_from_args, unreachable_rows_error
 
 GRID_HELP = ("grid of points, e.g. 'plane=xz,y_mm=-500,x_mm=-150:150:31,z_mm=-150:150:31': every "
@@ -133,72 +125,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 # --------------------------------------------------------------------------- output folder
-class OutputDir:
-    """Write into a temporary sibling folder; :meth:`commit` moves it into place, so a failed
-    run leaves no partial output and never touches an existing folder unless asked."""
-
-    def __init__(self, target: str, *, overwrite: bool = False):
-        self.target = Path(target)
-        parent = self.target.parent if str(self.target.parent) else Path(".")
-        if not parent.is_dir():
-            raise DeltaCompError(f"{self.target}: the parent folder {parent} does not exist")
-        self.overwrite = overwrite
-        self._check()
-        self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.tmp-", dir=parent))
-
-    def _check(self) -> None:
-        t = self.target
-        if t.exists() or t.is_symlink():
-            if not t.is_dir():
-                raise DeltaCompError(f"{t}: exists and is not a folder")
-            if any(t.iterdir()) and not self.overwrite:
-                raise DeltaCompError(f"{t}: folder exists and is not empty (use --overwrite to replace it)")
-
-    def commit(self) -> None:
-        self._check()
-        t = self.target
-        old = None
-        if t.exists():
-            if any(t.iterdir()):
-                old = Path(tempfile.mkdtemp(prefix=f".{t.name}.old-", dir=t.parent))
-                os.rmdir(old)
-                os.rename(t, old)
-            else:
-                os.rmdir(t)
-        os.rename(self.path, t)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-
-    def abort(self) -> None:
-        shutil.rmtree(self.path, ignore_errors=True)
-
-    def __enter__(self) -> "OutputDir":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.commit()
-        else:
-            self.abort()
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        f = float(x)
-        return f if math.isfinite(f) else None
-    return x
-
-
-def _write_json(path: Path, data: dict) -> None:
-    path.write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
+def _output_folder(args) -> OutputFolder:
+    """The atomic output folder ``--out`` (refused if it is not empty, unless ``--overwrite``)."""
+    return OutputFolder(args.out, overwrite=args.overwrite, hint="use --overwrite to replace it")
 
 
 def _save(fig, path: Path) -> None:
@@ -247,125 +176,12 @@ def _points_from_args(args, robot):
         raise DeltaCompError(f"--grid {grid}: no grid point is reachable by the robot "
                              f"({grid.n_points} points tried); the paper's robot works near "
                              f"y_mm = -500")
-    allp = ws.points.reshape(-1, 3)
-    ok = ws.reachable.reshape(-1)
-    cols = (list(POINT_COLUMNS) + ["reachable"],
-            [allp[:, 0], allp[:, 1], allp[:, 2], np.where(ok, "true", "false")])
-    return None, cols, allp[ok], None, "", ws
-
-
-def _stat_columns(res, spec: bool):
-    from ..tolerance import QUANTITIES
-
-    # the issue's order: mean, std, percentiles, max of the error length, then per direction;
-    # the rest after them
-    lv = [f"p{v:g}" for v in res.percentile_levels]
-    names = ["mean_mm", "std_mm"] + [f"{p}_mm" for p in lv] + ["max_mm"]
-    arrays = [res.mean[:, 3], res.std[:, 3]] + [res.percentiles[:, 3, j] for j in range(len(lv))]
-    arrays += [res.max[:, 3]]
-    for q, qn in enumerate(QUANTITIES[:3]):
-        names += [f"{qn}_mean_mm", f"{qn}_std_mm"] + [f"{qn}_abs_{p}_mm" for p in lv] + [f"{qn}_abs_max_mm"]
-        arrays += [res.mean[:, q], res.std[:, q]] + [res.percentiles[:, q, j] for j in range(len(lv))]
-        arrays += [res.max[:, q]]
-    names += ["rms_mm", "n_ok", "n_failed", "n_singular", "singular_fraction"]
-    arrays += [res.rms, res.n_ok, res.n_failed, res.n_singular, res.n_singular / res.n_samples]
-    if spec:
-        r = res.reliability
-        names += ["reliability", "reliability_lo", "reliability_hi"]
-        arrays += [r.p, r.lo, r.hi]
-    lin = res.linear
-    names += ["linear_rms_mm", "linear_dx_std_mm", "linear_dy_std_mm", "linear_dz_std_mm", "linear_top_source"]
-    top = np.argmax(np.nansum(lin.contributions, axis=1), axis=1)
-    has = np.nansum(lin.contributions, axis=(1, 2)) > 0
-    arrays += [lin.rms, lin.std[:, 0], lin.std[:, 1], lin.std[:, 2],
-               np.where(has, np.array(res.shares.names, dtype=object)[top], "")]
-    return names, arrays
-
-
-def _sources_rows(res, tol):
-    sh = res.shares
-    order = sh.ranking()
-    cols = ["rank", "source", "chain", "key", "distribution", "input_std_mm", "input_std_rad",
-            "share_total", "share_x", "share_y", "share_z",
-            "linear_share_total", "linear_share_x", "linear_share_y", "linear_share_z"]
-    rows = []
-    for rank, name in enumerate(order, 1):
-        i = sh.names.index(name)
-        t = getattr(tol, sh.sources[i])
-        std = float(sh.input_std[i])
-        unit = t.unit
-        rows.append([rank, sh.sources[i], sh.chains[i] if sh.chains[i] else "", t.key, t.describe(),
-                     std if unit == "mm" else "", std if unit == "rad" else "",
-                     float(sh.mc[i, 3]), float(sh.mc[i, 0]), float(sh.mc[i, 1]), float(sh.mc[i, 2]),
-                     float(sh.linear[i, 3]), float(sh.linear[i, 0]), float(sh.linear[i, 1]),
-                     float(sh.linear[i, 2])])
-    return cols, rows
-
-
-def _summary(args, res, robot, tol, points_source: str) -> dict:
-    from .. import __version__
-    from ..tolerance import BLOCK_SIZE, QUANTITIES
-
-    overall = {}
-    for q, qn in enumerate(QUANTITIES):
-        d = {"mean_mm": res.overall_mean[q], "std_mm": res.overall_std[q]}
-        for j, lv in enumerate(res.percentile_levels):
-            d[f"{'abs_' if q < 3 else ''}p{lv:g}_mm"] = res.overall_percentiles[q, j]
-        d[f"{'abs_' if q < 3 else ''}max_mm"] = res.overall_max[q]
-        overall[qn] = d
-    overall["length"]["rms_mm"] = res.overall_rms
-    rel = None
-    if res.reliability is not None:
-        r = res.reliability
-        rel = {"spec_mm": r.spec_mm, "confidence": r.confidence, "interval": "Clopper-Pearson (exact)",
-               "robot_points": {"within": int(r.within.sum()), "total": int(r.total.sum()),
-                                "p": r.overall_p, "lo": r.overall_lo, "hi": r.overall_hi},
-               "whole_path": {"description": "robots within spec at every point",
-                              "within": r.path_within, "total": res.n_samples,
-                              "p": r.path_p, "lo": r.path_lo, "hi": r.path_hi},
-               "worst_point": {"index": int(np.argmin(r.p)), "p": float(np.min(r.p))}}
-    sh = res.shares
-    lin_rms_overall = float(np.sqrt(np.mean(res.linear.rms**2)))
-    return {
-        "command": "deltacomp tolerance", "version": __version__,
-        "inputs": {"robot": args.robot, "robot_file": robot.to_dict(), "tolerances": args.tolerances,
-                   "tolerance_file": tol.to_dict(), "samples": res.n_samples, "seed": res.seed,
-                   "points": int(res.points.shape[0]), "points_from": points_source,
-                   "spec_mm": args.spec_mm, "confidence": args.confidence,
-                   "max_amplification_mm_per_mm": res.max_amplification},
-        "overall": overall,
-        "reliability": rel,
-        "shares": {"method": "first-order Sobol indices, given-data (binning) estimator with ANOVA bias "
-                             "correction; share_total is the index of the error vector",
-                   "samples": sh.samples, "ranking": sh.ranking()[:8],
-                   "by_source": sh.by_source("mc"), "linear_by_source": sh.by_source("linear"),
-                   "sum_first_order": float(np.nansum(sh.mc[:, 3]))},
-        "linear_model": {"rms_mm_over_points": lin_rms_overall, "monte_carlo_rms_mm": res.overall_rms},
-        "failures": {"robot_points_not_reached": int(res.n_failed.sum()),
-                     "description": "sampled robots that cannot reach a commanded pose; excluded from "
-                                    "the error statistics, counted outside the spec"},
-        "singular": {"max_amplification_mm_per_mm": res.max_amplification,
-                     "robot_points_near_singular": int(res.n_singular.sum()),
-                     "fraction": float(res.n_singular.sum() / (res.n_samples * res.points.shape[0])),
-                     "points_with_near_singular_robots": int(np.count_nonzero(res.n_singular)),
-                     "worst_point": {"index": int(np.argmax(res.n_singular)),
-                                     "singular_fraction": float(res.n_singular.max() / res.n_samples)},
-                     "description": "sampled robots whose reached pose is near a parallel (type-II) "
-                                    "singularity: error amplification (tool mm per mm of driven-arm "
-                                    "error) above max_amplification, or refused by the forward "
-                                    "kinematics; excluded from the error statistics and the shares, "
-                                    "counted outside the spec"},
-        "accuracy": {"percentile_relative_accuracy": res.percentile_relative_accuracy,
-                     "percentiles": "from a log-binned histogram: within the stated relative accuracy "
-                                    "of the exact sample percentile (inverted-CDF definition)",
-                     "moments_and_max": "exact (merged per block in block order)",
-                     "std": "sample standard deviation (ddof = 1)", "block_size": BLOCK_SIZE},
-        "run": res.run,
-    }
+    names, arrays = ws.to_columns()  # x_mm, y_mm, z_mm, reachable: the input columns
+    return None, (names[:4], arrays[:4]), ws.points[ws.reachable], None, "", ws
 
 
 def run_tolerance(args: argparse.Namespace) -> int:
-    from ..tolerance import load_tolerances, run_monte_carlo
+    from ..tolerance import load_tolerances, monte_carlo_summary, run_monte_carlo
     from ._common import max_amplification
 
     if args.address and args.scheduler != "dask":
@@ -373,8 +189,7 @@ def run_tolerance(args: argparse.Namespace) -> int:
     limit = max_amplification(args)  # validated before anything is created
     robot = robot_from_args(args)
     tol = load_tolerances(args.tolerances)
-    out = OutputDir(args.out, overwrite=args.overwrite)
-    try:
+    with _output_folder(args) as out:
         table, incols, pts, x, xlabel, ws = _points_from_args(args, robot)
         res = run_monte_carlo(
             robot, tol, pts, args.samples, seed=args.seed, spec_mm=args.spec_mm,
@@ -383,36 +198,20 @@ def run_tolerance(args: argparse.Namespace) -> int:
             dask_timeout_s=args.dask_timeout_s, sobol_samples=args.sobol_samples,
             histogram_cells=args.histogram_mib * (1 << 20) // 8, progress=not args.quiet,
             max_amplification=limit)
-        names, arrays = _stat_columns(res, args.spec_mm is not None)
-        if ws is not None:
-            ok = ws.reachable.reshape(-1)
-            full = []
-            for a in arrays:
-                a = np.asarray(a)
-                # unreachable grid points: empty text, NaN numbers (counts stay integers)
-                f = np.full(ok.shape, "" if a.dtype.kind in "OiU" else np.nan,
-                            dtype=object if a.dtype.kind in "OiU" else float)
-                f[ok] = a
-                full.append(f)
-            arrays = full
+        # unreachable grid points: empty text, NaN numbers
+        names, arrays = res.to_columns(None if ws is None else ws.reachable.reshape(-1))
         if incols is not None:
             names, arrays = incols[0] + names, incols[1] + arrays
         cols, rows = columns_from_arrays(table, names, arrays)
         write_csv(out.path / "points.csv", cols, rows)  # what it holds: summary.json, docs/tolerance.md
-        scols, srows = _sources_rows(res, tol)
-        write_csv(out.path / "sources.csv", scols, srows)
+        write_csv(out.path / "sources.csv", *res.sources_table(tol))
         src = (f"file {args.inp}" if args.inp else f"trajectory {args.trajectory} step {args.step_s} s"
                if args.trajectory else f"grid {ws.grid}")
-        summary = _summary(args, res, robot, tol, src)
-        if ws is not None:
-            summary["grid"] = ws.summary()
-        _write_json(out.path / "summary.json", summary)
+        write_json(out.path / "summary.json", monte_carlo_summary(
+            res, robot, tol, robot_name=args.robot, tolerances_name=args.tolerances, points_from=src,
+            confidence=args.confidence, workspace=ws))
         if not args.no_figures:
             _tolerance_figures(out.path, res, x, xlabel, ws, args.map_percentile)
-        out.commit()
-    except BaseException:
-        out.abort()
-        raise
     _report(args, res)
     return 0
 
@@ -462,38 +261,15 @@ def run_workspace(args: argparse.Namespace) -> int:
     limit = max_amplification(args)  # validated before anything is created
     robot = robot_from_args(args)
     grid = GridSpec.parse(args.grid)
-    out = OutputDir(args.out, overwrite=args.overwrite)
-    try:
+    with _output_folder(args) as out:
         ws = workspace_map(robot, grid, max_amplification=limit)
         if not ws.reachable.any():
             raise DeltaCompError(f"--grid {grid}: no grid point is reachable by the robot "
                                  f"({grid.n_points} points tried)")
-        p = ws.points.reshape(-1, 3)
-        ok = ws.reachable.reshape(-1)
-        reason = ws.reason.reshape(-1, 3)
-        th = np.degrees(ws.theta.reshape(-1, 3))
-        names = list(POINT_COLUMNS) + ["reachable", "reason1", "reason2", "reason3",
-                                       "theta1_deg", "theta2_deg", "theta3_deg", "cond",
-                                       "sigma_min_mm_per_rad", "sigma_max_mm_per_rad", "parallel", "serial",
-                                       "amplification_mm_per_mm", "amplification_mm_per_rad",
-                                       "near_singular", "parallel_signed"]
-        arrays = [p[:, 0], p[:, 1], p[:, 2], np.where(ok, "true", "false"),
-                  reason[:, 0], reason[:, 1], reason[:, 2], th[:, 0], th[:, 1], th[:, 2]]
-        arrays += [getattr(ws, f).reshape(-1) for f in ("cond", "sigma_min", "sigma_max", "parallel", "serial")]
-        ns = ws.near_singular.reshape(-1)
-        arrays += [ws.amplification.length.reshape(-1), ws.amplification.joint.reshape(-1),
-                   np.where(ok, np.where(ns, "true", "false"), ""),  # empty where unreachable
-                   ws.parallel_signed.reshape(-1)]
-        cols, rows = columns_from_arrays(None, names, arrays)
+        cols, rows = columns_from_arrays(None, *ws.to_columns())
         write_csv(out.path / "grid.csv", cols, rows)
-        summary = {"command": "deltacomp workspace", "robot": args.robot, "robot_file": robot.to_dict(),
-                   "reason_codes": {str(k): v for k, v in REASONS.items()},
-                   "cond": "condition number of dT/dtheta",
-                   "parallel_signed": "determinant of the unit driven-arm directions, positive in the "
-                                      "working assembly mode, negative in the other (reason 4), 0 at a "
-                                      "type-II singularity; NaN where a chain cannot reach the point",
-                   **ws.summary()}
-        _write_json(out.path / "summary.json", summary)
+        write_json(out.path / "summary.json", {"command": "deltacomp workspace", "robot": args.robot,
+                                               "robot_file": robot.to_dict(), **ws.to_dict()})
         if not args.no_figures:
             import matplotlib
 
@@ -504,10 +280,6 @@ def run_workspace(args: argparse.Namespace) -> int:
                 _save(plot_conditioning_map(ws, slice_index=k), out.path / _slice_name("conditioning_map", grid, k))
                 _save(plot_amplification_map(ws, slice_index=k),
                       out.path / _slice_name("amplification_map", grid, k))
-        out.commit()
-    except BaseException:
-        out.abort()
-        raise
     s = ws.summary()
     print(f"{s['reachable']} of {s['points']} grid points reachable, {s['near_singular']} of them near "
           f"singular (error amplification > {limit:g} mm/mm); wrote {args.out}", file=sys.stderr)

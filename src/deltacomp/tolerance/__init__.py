@@ -82,7 +82,7 @@ designs run with the same seed share their random numbers (common random numbers
 Near a parallel (type-II) singularity the exact error is ill-posed (a sampled robot's error jumps
 to hundreds of mm). A robot-point is *near singular* if the sampled robot's reached pose
 amplifies driven-arm length errors by more than ``max_amplification`` (mm/mm,
-``kinematics.amplification(reached, theta, sampled_chains).length``, ``theta`` the commanded
+``kinematics.pose_amplification(reached, theta, sampled_chains).length``, ``theta`` the commanded
 angles) or if its forward kinematics refused the pose (reason 4). Such robot-points are counted
 (``n_singular``) and, like robots that cannot reach the pose (``n_failed``), left out of every
 error statistic and the shares and counted outside the spec. The amplification is evaluated only
@@ -127,7 +127,7 @@ from __future__ import annotations
 # the private ones the tests import (_plan and the near-singular check's helpers).
 from .chunk import _amplification_exceeds, _amplification_radius, _centre_shift_bound
 from .linear import LinearPrediction, linear_prediction
-from .results import QUANTITIES, MonteCarloResult, Reliability, SourceShares
+from .results import QUANTITIES, SOURCE_COLUMNS, MonteCarloResult, Reliability, SourceShares, monte_carlo_summary
 from .runner import DEFAULT_CHUNK_POINTS, SOBOL_MAX_POINTS, _plan, run_monte_carlo
 from .sampling import BLOCK_SIZE, RobotSample, sample_chains, sample_robots
 from .spec import (
@@ -157,6 +157,8 @@ __all__ = [
     "Reliability",
     "SourceShares",
     "MonteCarloResult",
+    "SOURCE_COLUMNS",
+    "monte_carlo_summary",
     "run_monte_carlo",
     "load_tolerances",
 ]

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from ..backends import BackendState, current_state
 from ..geometry import ChainArrays, DeltaRobot
-from ..kinematics import amplification, loop_vectors, solve_forward
+from ..kinematics import loop_vectors, pose_amplification, solve_forward
 from .sampling import BLOCK_SIZE, _block_uniforms, _sample_from_uniforms, sample_chains
 from .spec import InputGroup, Tolerances
 from .streaming import LogHistogram, block_moments
@@ -102,7 +102,7 @@ def _amplification_radius(points, theta, chains: ChainArrays, max_amplification:
     """
     if math.isinf(max_amplification):
         return np.full(len(points), np.inf)
-    sig0 = 1.0 / amplification(points, theta, chains).length  # sigma_min(U0)
+    sig0 = 1.0 / pose_amplification(points, theta, chains).length  # sigma_min(U0)
     u0 = loop_vectors(points, theta, chains)
     n0 = np.sqrt(np.einsum("...ik,...ik->...i", u0, u0)).min(axis=-1)
     with np.errstate(invalid="ignore"):
@@ -147,7 +147,7 @@ def _amplification_exceeds(points, theta, chains: ChainArrays,
     """
     u = loop_vectors(points, theta, chains)
     with np.errstate(invalid="ignore", divide="ignore"):
-        un = u / np.linalg.norm(u, axis=-1, keepdims=True)  # as amplification() forms it
+        un = u / np.linalg.norm(u, axis=-1, keepdims=True)  # as pose_amplification() forms it
     g01 = np.einsum("...k,...k->...", un[..., 0, :], un[..., 1, :])
     g02 = np.einsum("...k,...k->...", un[..., 0, :], un[..., 2, :])
     g12 = np.einsum("...k,...k->...", un[..., 1, :], un[..., 2, :])
@@ -160,13 +160,13 @@ def _amplification_exceeds(points, theta, chains: ChainArrays,
     if unsure.any():
         sub = ChainArrays(*(np.broadcast_to(f, u.shape[:-2] + (np.shape(f)[-1],))[unsure]
                             for f in chains))
-        out[unsure] = amplification(points[unsure], theta[unsure], sub).length > max_amplification
+        out[unsure] = pose_amplification(points[unsure], theta[unsure], sub).length > max_amplification
     return out
 
 
 def _near_singular(job: _Job, c: _Chunk, fw, chains: ChainArrays, theta, L) -> NDArray[np.bool_]:
     """``(K, Q)``: robot-points near a parallel singularity (see :mod:`deltacomp.tolerance`): the
-    forward refused the pose (reason 4), or ``amplification(reached, theta, chains).length >
+    forward refused the pose (reason 4), or ``pose_amplification(reached, theta, chains).length >
     max_amplification``, evaluated (:func:`_amplification_exceeds`) only where
     :func:`_amplification_radius`'s test cannot exclude it."""
     sing = fw.reason == 4

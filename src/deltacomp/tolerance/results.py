@@ -5,7 +5,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -13,10 +13,21 @@ from numpy.typing import NDArray
 from .linear import LinearPrediction
 from .streaming import LogHistogram
 
-__all__ = ["QUANTITIES", "Reliability", "SourceShares", "MonteCarloResult"]
+if TYPE_CHECKING:  # pragma: no cover
+    from ..geometry import DeltaRobot
+    from .spec import Tolerances
+
+__all__ = ["QUANTITIES", "Reliability", "SourceShares", "MonteCarloResult", "monte_carlo_summary",
+           "SOURCE_COLUMNS"]
 
 #: Quantities of the statistics: signed errors per direction and the error length, mm.
 QUANTITIES: tuple[str, ...] = ("dx", "dy", "dz", "length")
+
+#: Columns of :meth:`MonteCarloResult.sources_table` (``sources.csv`` of ``deltacomp tolerance``).
+SOURCE_COLUMNS: tuple[str, ...] = (
+    "rank", "source", "chain", "key", "distribution", "input_std_mm", "input_std_rad",
+    "share_total", "share_x", "share_y", "share_z",
+    "linear_share_total", "linear_share_x", "linear_share_y", "linear_share_z")
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,3 +209,165 @@ class MonteCarloResult:
             elif not np.array_equal(x, y):
                 return False
         return True
+
+    # ---------------------------------------------------------------- export
+    def to_columns(self, reachable: NDArray[np.bool_] | None = None) -> tuple[list[str], list[NDArray]]:
+        """The per-point statistics as named columns (``points.csv`` of ``deltacomp tolerance``
+        after the input columns; what each holds: docs/tolerance.md).
+
+        In order: mean, std, the percentiles and max of the error length
+        (``mean_mm, std_mm, p50_mm, ..., max_mm``), the same per direction (``dx_mean_mm,
+        dx_std_mm, dx_abs_p50_mm, ..., dx_abs_max_mm``, then dy, dz), ``rms_mm, n_ok, n_failed,
+        n_singular, singular_fraction``, with a reliability ``reliability, reliability_lo,
+        reliability_hi``, and the linear model's ``linear_rms_mm, linear_dx_std_mm,
+        linear_dy_std_mm, linear_dz_std_mm, linear_top_source`` (the input with the largest
+        variance share at the point, empty without variance).
+
+        Parameters
+        ----------
+        reachable : bool array, optional
+            For points that are the reachable subset of a larger set (a grid): the mask of that
+            set; the columns then have its length, empty text and NaN at the other points.
+
+        Returns
+        -------
+        names : list of str
+        arrays : list of 1-D arrays, one per name
+        """
+        lv = [f"p{v:g}" for v in self.percentile_levels]
+        names = ["mean_mm", "std_mm"] + [f"{p}_mm" for p in lv] + ["max_mm"]
+        arrays = [self.mean[:, 3], self.std[:, 3]] + [self.percentiles[:, 3, j] for j in range(len(lv))]
+        arrays += [self.max[:, 3]]
+        for q, qn in enumerate(QUANTITIES[:3]):
+            names += [f"{qn}_mean_mm", f"{qn}_std_mm"] + [f"{qn}_abs_{p}_mm" for p in lv] + [f"{qn}_abs_max_mm"]
+            arrays += [self.mean[:, q], self.std[:, q]] + [self.percentiles[:, q, j] for j in range(len(lv))]
+            arrays += [self.max[:, q]]
+        names += ["rms_mm", "n_ok", "n_failed", "n_singular", "singular_fraction"]
+        arrays += [self.rms, self.n_ok, self.n_failed, self.n_singular, self.n_singular / self.n_samples]
+        if self.reliability is not None:
+            r = self.reliability
+            names += ["reliability", "reliability_lo", "reliability_hi"]
+            arrays += [r.p, r.lo, r.hi]
+        lin = self.linear
+        names += ["linear_rms_mm", "linear_dx_std_mm", "linear_dy_std_mm", "linear_dz_std_mm",
+                  "linear_top_source"]
+        top = np.argmax(np.nansum(lin.contributions, axis=1), axis=1)
+        has = np.nansum(lin.contributions, axis=(1, 2)) > 0
+        arrays += [lin.rms, lin.std[:, 0], lin.std[:, 1], lin.std[:, 2],
+                   np.where(has, np.array(self.shares.names, dtype=object)[top], "")]
+        if reachable is not None:
+            arrays = [_on_full_set(np.asarray(a), reachable) for a in arrays]
+        return names, arrays
+
+    def sources_table(self, tolerances: "Tolerances") -> tuple[list[str], list[list[Any]]]:
+        """Each input's share of the variance, ranked (``sources.csv`` of ``deltacomp
+        tolerance``): :data:`SOURCE_COLUMNS` and one row per input (source and chain) of the
+        ``tolerances`` the run sampled, Monte Carlo first-order indices beside the linear
+        model's; the input's standard deviation in its unit's column."""
+        sh = self.shares
+        rows = []
+        for rank, name in enumerate(sh.ranking(), 1):
+            i = sh.names.index(name)
+            t = getattr(tolerances, sh.sources[i])
+            std = float(sh.input_std[i])
+            unit = t.unit
+            rows.append([rank, sh.sources[i], sh.chains[i] if sh.chains[i] else "", t.key, t.describe(),
+                         std if unit == "mm" else "", std if unit == "rad" else "",
+                         float(sh.mc[i, 3]), float(sh.mc[i, 0]), float(sh.mc[i, 1]), float(sh.mc[i, 2]),
+                         float(sh.linear[i, 3]), float(sh.linear[i, 0]), float(sh.linear[i, 1]),
+                         float(sh.linear[i, 2])])
+        return list(SOURCE_COLUMNS), rows
+
+    def to_dict(self) -> dict[str, Any]:
+        """The result's summary (JSON-ready with :func:`deltacomp.io.to_json`): ``overall``
+        statistics over all robot-points, ``reliability`` (or None), ``shares``, ``linear_model``,
+        ``failures``, ``singular``, ``accuracy`` and ``run``; :func:`monte_carlo_summary` puts
+        the inputs in front of it."""
+        from .sampling import BLOCK_SIZE
+
+        overall: dict[str, Any] = {}
+        for q, qn in enumerate(QUANTITIES):
+            d = {"mean_mm": self.overall_mean[q], "std_mm": self.overall_std[q]}
+            for j, lv in enumerate(self.percentile_levels):
+                d[f"{'abs_' if q < 3 else ''}p{lv:g}_mm"] = self.overall_percentiles[q, j]
+            d[f"{'abs_' if q < 3 else ''}max_mm"] = self.overall_max[q]
+            overall[qn] = d
+        overall["length"]["rms_mm"] = self.overall_rms
+        rel = None
+        if self.reliability is not None:
+            r = self.reliability
+            rel = {"spec_mm": r.spec_mm, "confidence": r.confidence, "interval": "Clopper-Pearson (exact)",
+                   "robot_points": {"within": int(r.within.sum()), "total": int(r.total.sum()),
+                                    "p": r.overall_p, "lo": r.overall_lo, "hi": r.overall_hi},
+                   "whole_path": {"description": "robots within spec at every point",
+                                  "within": r.path_within, "total": self.n_samples,
+                                  "p": r.path_p, "lo": r.path_lo, "hi": r.path_hi},
+                   "worst_point": {"index": int(np.argmin(r.p)), "p": float(np.min(r.p))}}
+        sh = self.shares
+        n_points = self.points.shape[0]
+        return {
+            "overall": overall,
+            "reliability": rel,
+            "shares": {"method": "first-order Sobol indices, given-data (binning) estimator with ANOVA "
+                                 "bias correction; share_total is the index of the error vector",
+                       "samples": sh.samples, "ranking": sh.ranking()[:8],
+                       "by_source": sh.by_source("mc"), "linear_by_source": sh.by_source("linear"),
+                       "sum_first_order": float(np.nansum(sh.mc[:, 3]))},
+            "linear_model": {"rms_mm_over_points": float(np.sqrt(np.mean(self.linear.rms**2))),
+                             "monte_carlo_rms_mm": self.overall_rms},
+            "failures": {"robot_points_not_reached": int(self.n_failed.sum()),
+                         "description": "sampled robots that cannot reach a commanded pose; excluded "
+                                        "from the error statistics, counted outside the spec"},
+            "singular": {"max_amplification_mm_per_mm": self.max_amplification,
+                         "robot_points_near_singular": int(self.n_singular.sum()),
+                         "fraction": float(self.n_singular.sum() / (self.n_samples * n_points)),
+                         "points_with_near_singular_robots": int(np.count_nonzero(self.n_singular)),
+                         "worst_point": {"index": int(np.argmax(self.n_singular)),
+                                         "singular_fraction": float(self.n_singular.max() / self.n_samples)},
+                         "description": "sampled robots whose reached pose is near a parallel (type-II) "
+                                        "singularity: error amplification (tool mm per mm of driven-arm "
+                                        "error) above max_amplification, or refused by the forward "
+                                        "kinematics; excluded from the error statistics and the shares, "
+                                        "counted outside the spec"},
+            "accuracy": {"percentile_relative_accuracy": self.percentile_relative_accuracy,
+                         "percentiles": "from a log-binned histogram: within the stated relative "
+                                        "accuracy of the exact sample percentile (inverted-CDF "
+                                        "definition)",
+                         "moments_and_max": "exact (merged per block in block order)",
+                         "std": "sample standard deviation (ddof = 1)", "block_size": BLOCK_SIZE},
+            "run": self.run,
+        }
+
+
+def _on_full_set(a: NDArray, ok: NDArray[np.bool_]) -> NDArray:
+    """``a`` (one value per True of ``ok``) spread over ``ok``'s length: empty text where ``ok``
+    is False for text and integer columns (counts stay integers), NaN for the others."""
+    text = a.dtype.kind in "OiU"
+    f = np.full(ok.shape, "" if text else np.nan, dtype=object if text else float)
+    f[ok] = a
+    return f
+
+
+def monte_carlo_summary(result: MonteCarloResult, robot: "DeltaRobot", tolerances: "Tolerances", *,
+                        robot_name: str, tolerances_name: str, points_from: str,
+                        confidence: float, workspace: Any = None) -> dict[str, Any]:
+    """The content of ``summary.json`` of ``deltacomp tolerance`` (JSON-ready with
+    :func:`deltacomp.io.to_json`): the command and version, the ``inputs`` (the robot and
+    tolerances by name and content, samples, seed, the points and where they came from, the
+    reliability's spec and ``confidence``, the near-singular limit), then
+    :meth:`MonteCarloResult.to_dict`, and for points of a grid the summary of its
+    :class:`~deltacomp.workspace.WorkspaceMap` ``workspace`` (``grid``)."""
+    from .. import __version__
+
+    out: dict[str, Any] = {
+        "command": "deltacomp tolerance", "version": __version__,
+        "inputs": {"robot": robot_name, "robot_file": robot.to_dict(), "tolerances": tolerances_name,
+                   "tolerance_file": tolerances.to_dict(), "samples": result.n_samples,
+                   "seed": result.seed, "points": int(result.points.shape[0]), "points_from": points_from,
+                   "spec_mm": None if result.reliability is None else result.reliability.spec_mm,
+                   "confidence": confidence, "max_amplification_mm_per_mm": result.max_amplification},
+        **result.to_dict(),
+    }
+    if workspace is not None:
+        out["grid"] = workspace.summary()
+    return out
