@@ -72,10 +72,10 @@ def grid() -> None:
     nom, act = dc.DeltaRobot.paper(), dc.DeltaRobot.paper_table2()
     th, ok = nom.inverse(G, unreachable="mask")
     P, th = G[ok], th[ok]
-    amp = kin.amplification(P, th, nom.chains()).length
+    amp = dc.amplification(nom, P, th).length
     fw = act.solve_forward(th)
     amp_a = np.full(len(P), np.inf)
-    amp_a[fw.reachable] = kin.amplification(fw.points[fw.reachable], th[fw.reachable], act.chains()).length
+    amp_a[fw.reachable] = dc.amplification(act, fw.points[fw.reachable], th[fw.reachable]).length
     A = np.fmax(amp, amp_a)
     e = np.linalg.norm(fw.points - P, axis=-1)
     med = np.nanmedian(e)

@@ -89,7 +89,7 @@ def assert_forward_close(th, ch):
     S = kin.elbow_centres(th, ch)
     e2, e3 = S[..., 1, :] - S[..., 0, :], S[..., 2, :] - S[..., 0, :]
     q = np.sum(np.cross(e2, e3) ** 2, -1) / (np.sum(e2 * e2, -1) * np.sum(e3 * e3, -1))
-    par = kin.conditioning(np.where(m, ref.points, 0.0), np.where(m, th, 0.0), ch).parallel
+    par = kin.pose_conditioning(np.where(m, ref.points, 0.0), np.where(m, th, 0.0), ch).parallel
     c = np.max(np.broadcast_to(ch.c, S.shape[:-1]), axis=-1)
     bound = 64 * np.finfo(np.float64).eps * c / (q * par)
     err = np.max(np.abs(res.points - ref.points), axis=-1)

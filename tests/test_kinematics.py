@@ -92,7 +92,7 @@ def test_every_reachable_point_round_trips_on_any_robot(seed):
     ok = res.reachable
     assert (res.reason[~ok] != 0).any(axis=-1).all()
     fw = robot.solve_forward(res.theta[ok])
-    par = kin.conditioning(pts[ok], res.theta[ok], robot.chains()).parallel
+    par = kin.pose_conditioning(pts[ok], res.theta[ok], robot.chains()).parallel
     # refused only as near a parallel singularity (reason 4, seed 51106: |det| 2.6e-6, bound
     # 1.2e-6 mm), with its bound stated
     assert np.isin(fw.reason, [0, 4]).all() and (par[fw.reason == 4] < 1e-4).all()
@@ -187,7 +187,7 @@ def test_batch_shapes(paper, shape):
     assert res.reachable.shape == shape and res.reason.shape == shape + (3,)
     flat = paper.inverse(pts.reshape(-1, 3)).reshape(shape + (3,))
     assert np.array_equal(flat, theta)
-    cond = dc.conditioning(pts, theta, paper.chains())
+    cond = dc.conditioning(paper, pts, theta)
     assert cond.cond.shape == shape
 
 
@@ -283,10 +283,25 @@ def test_forward_jacobian_vs_finite_differences(paper):
 
 def test_conditioning_flags_singularities(paper):
     pts = np.array([[0.0, -500.0, 0.0]])
-    c = dc.conditioning(pts, paper.inverse(pts), paper.chains())
+    c = dc.conditioning(paper, pts)
     assert 1.0 <= c.cond[0] < 10 and 0 < c.parallel[0] <= 1 and 0 < c.serial[0] <= 1
     # at the bottom of the workspace the arms stretch: serial measure drops toward 0
     deep = np.array([[0.0, -590.0, 0.0]])
     th = paper.inverse(deep)
-    c2 = dc.conditioning(deep, th, paper.chains())
+    c2 = dc.conditioning(paper, deep, th)
     assert c2.serial[0] < c.serial[0] and c2.cond[0] > c.cond[0]
+
+
+def test_conditioning_and_amplification_take_the_robot_first(paper):
+    """``dc.conditioning(robot, points)``; the earlier ``(points, theta, chains)`` form warns."""
+    pts = dc.paper_trajectory(dc.paper_times())
+    th = paper.inverse(pts)
+    new = dc.conditioning(paper, pts)
+    with pytest.warns(DeprecationWarning, match="conditioning\\(robot, points"):
+        old = dc.conditioning(pts, th, paper.chains())
+    assert np.array_equal(new.cond, old.cond)
+    with pytest.warns(DeprecationWarning, match="amplification"):
+        a_old = dc.amplification(pts, th, paper.chains())
+    assert np.array_equal(dc.amplification(paper, pts, th).length, a_old.length)
+    # unreachable points: NaN, not an error
+    assert np.isnan(dc.amplification(paper, [[0.0, -2000.0, 0.0]]).length).all()

@@ -68,14 +68,17 @@ def test_shells_never_return_a_wrong_pose(backend, inside_mm, name):
         theta = robot.inverse(P)  # every point is reachable
         fw = robot.solve_forward(theta)
     acc = fw.reachable
-    assert 0 < acc.sum() < len(P)
     assert np.isin(fw.reason[~acc], [2, 4]).all()
     r4 = fw.reason == 4
     assert (fw.bound[r4] > kin.FORWARD_RTOL * robot.c).all()
     err = np.linalg.norm(fw.points[acc] - P[acc], axis=-1)
     assert (err <= fw.bound[acc]).all() and err.max() < 1e-6
-    with kin.use_backend(backend), pytest.raises(dc.UnreachableError, match="error bound"):
-        robot.forward(theta[r4][:1])
+    if name == "paper":  # two spheres nearly coincide: about half the shell is beyond 1e-9 c
+        assert 0.3 < r4.mean() < 0.7
+        with kin.use_backend(backend), pytest.raises(dc.UnreachableError, match="error bound"):
+            robot.forward(theta[r4][:1])
+    else:  # Table 2's errors part the spheres: the refined closed form vouches for all
+        assert acc.mean() > 0.99
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -182,7 +185,7 @@ def test_flip_point_in_other_commands(tmp_path, capsys, cmd):
 
 def test_grid_errors_above_10x_median_are_flagged():
     """The README's workspace grid (y -560..-400, x, z +-400 mm), here at 10 mm (the 5 mm grid
-    of the issue: 3,950 errors above 10x the median, all flagged at the default threshold;
+    of the issue: 4,043 errors above 10x the median, all flagged at the default threshold;
     the largest unflagged 36.2 mm, benchmarks/singular.py): with paper-table2 no exact or linear error above 10x the
     grid's median passes without a near-singular flag. Before, 1.2-1.3 % of the points had
     exact |dP| > 50 mm, up to 790 mm, in the shell 397.6-408.9 mm from (0, -200, 0)."""
@@ -192,10 +195,10 @@ def test_grid_errors_above_10x_median_are_flagged():
     with kin.use_backend("numpy"):
         th, ok = nom.inverse(G, unreachable="mask")
         P, th = G[ok], th[ok]
-        amp = kin.amplification(P, th, nom.chains()).length
+        amp = dc.amplification(nom, P, th).length
         fw = act.solve_forward(th)
         amp_act = np.full(len(P), np.inf)  # refused by the forward: near singular
-        amp_act[fw.reachable] = kin.amplification(fw.points[fw.reachable], th[fw.reachable],
+        amp_act[fw.reachable] = kin.pose_amplification(fw.points[fw.reachable], th[fw.reachable],
                                                   act.chains()).length
         flag = np.fmax(amp, amp_act) > kin.DEFAULT_MAX_AMPLIFICATION
         exact = np.linalg.norm(fw.points - P, axis=-1)
@@ -219,7 +222,7 @@ def test_calibration_names_near_singular_measured_poses_and_never_plans_one(tmp_
     th = np.radians(np.genfromtxt(poses, delimiter=",", names=True)[["theta1_deg", "theta2_deg",
                                                                      "theta3_deg"]].tolist())
     paper = dc.DeltaRobot.paper()
-    amp = kin.amplification(paper.forward(th), th, paper.chains()).length
+    amp = dc.amplification(paper, paper.forward(th), th).length
     assert amp.max() <= kin.DEFAULT_MAX_AMPLIFICATION
     text = poses.read_text().splitlines()
     near = [-45.0 * 0.98, -500.0, -260.0 * 0.98]  # amplification 22 (paper), 30 (paper-table2)

@@ -15,7 +15,7 @@ from scipy.stats import norm
 
 import deltacomp as dc
 from deltacomp.error_models import transfer_coefficients
-from deltacomp.kinematics import DEFAULT_MAX_AMPLIFICATION, amplification, elbow_centres, solve_forward
+from deltacomp.kinematics import DEFAULT_MAX_AMPLIFICATION, elbow_centres, pose_amplification, solve_forward
 from deltacomp.tolerance import (
     BLOCK_SIZE,
     DISTRIBUTIONS,
@@ -550,7 +550,7 @@ def _direct(robot, tol, P, N, seed, max_amplification=DEFAULT_MAX_AMPLIFICATION)
     th = robot.nominal().inverse(P)
     ch = sample_chains(robot, s, th)
     fw = solve_forward(th, ch)
-    amp = amplification(fw.points, th, ch).length
+    amp = pose_amplification(fw.points, th, ch).length
     sing = (fw.reason == 4) | (amp > max_amplification)
     d = fw.points - P
     return np.concatenate([d, np.linalg.norm(d, axis=-1)[..., None]], -1), fw.reachable, sing
@@ -653,7 +653,7 @@ def test_amplification_test_equals_amplification(seed):
     fw = solve_forward(th, ch)
     ok = fw.reachable
     T, th, ch = fw.points[ok], th[ok], dc.geometry.ChainArrays(*(f[ok] for f in ch))
-    amp = amplification(T, th, ch).length
+    amp = pose_amplification(T, th, ch).length
     assert amp.size > 50 and np.nanmin(amp) < 15 < np.nanmax(amp)
     for x in (1.0, 1.5, 4.0, 15.0, 1e3, float(np.median(amp)), float(amp.min())):
         np.testing.assert_array_equal(_amplification_exceeds(T, th, ch, x), amp > x)
@@ -687,7 +687,7 @@ def test_pre_test_never_skips_a_near_singular_robot(seed):
     fw = solve_forward(th, ch)
     L = np.linalg.norm(fw.points - P, axis=-1)
     skipped = fw.reachable & (L + _centre_shift_bound(ch, nom.chains()) <= R)
-    amp = amplification(fw.points, th, ch).length
+    amp = pose_amplification(fw.points, th, ch).length
     assert not np.any(amp[skipped] > X)
     assert skipped.any() or X < 10
 

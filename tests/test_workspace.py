@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import deltacomp as dc
-from deltacomp.kinematics import conditioning
+from deltacomp.kinematics import pose_conditioning
 from deltacomp.tolerance import Tolerances
 from deltacomp.workspace import GridSpec, accuracy_map, workspace_map
 
@@ -69,7 +69,7 @@ def test_workspace_map_matches_kinematics(paper):
     assert np.array_equal(ws.reason.reshape(-1, 3), inv.reason)
     ok = inv.reachable
     assert 0 < ok.sum() < ok.size  # the grid crosses the boundary
-    c = conditioning(pts[ok], inv.theta[ok], paper.chains())
+    c = pose_conditioning(pts[ok], inv.theta[ok], paper.chains())
     np.testing.assert_array_equal(ws.cond.reshape(-1)[ok], c.cond)
     assert np.all(np.isnan(ws.cond.reshape(-1)[~ok]))
     area = ws.reachable_area_mm2()
@@ -149,10 +149,10 @@ def test_singular_sphere():
 
 
 def test_amplification_and_near_singular_on_the_grid(wide, paper):
-    from deltacomp.kinematics import DEFAULT_MAX_AMPLIFICATION, amplification
+    from deltacomp.kinematics import DEFAULT_MAX_AMPLIFICATION, pose_amplification
 
     ok = wide.reachable
-    a = amplification(wide.points[ok], wide.theta[ok], paper.chains())
+    a = pose_amplification(wide.points[ok], wide.theta[ok], paper.chains())
     np.testing.assert_array_equal(wide.amplification.length[ok], a.length)
     np.testing.assert_array_equal(wide.amplification.joint[ok], a.joint)
     assert np.all(np.isnan(wide.amplification.length[~ok]))

@@ -45,6 +45,7 @@ from .sensitivity import (
 )
 from .compensation import (
     PREDICTORS,
+    CompensationOutcome,
     CompensationResult,
     ErrorFit,
     FitBasis,
@@ -109,8 +110,8 @@ __all__ = [
     "rank_sources", "SourceRanking", "compare_models", "ModelGap", "clearance_worst_case",
     "ClearanceWorstCase",
     # compensation
-    "PREDICTORS", "compensate", "CompensationResult", "fit_errors", "ErrorFit", "FitBasis",
-    "compensate_with_fit", "published_paper_fit",
+    "PREDICTORS", "compensate", "CompensationResult", "CompensationOutcome", "fit_errors", "ErrorFit",
+    "FitBasis", "compensate_with_fit", "published_paper_fit",
     # tolerance analysis and workspace maps
     "Tolerances", "SourceTolerance", "load_tolerances", "run_monte_carlo", "MonteCarloResult",
     "Reliability", "SourceShares", "LinearPrediction", "RobotSample",

@@ -429,10 +429,53 @@ def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
     code = 1 if (miss or not (abs(rem) < math.inf)) else code
     # degenerate: elbow centres collinear or coincident within their rounding delta
     code = 2 if not (det > (16.0 * delta * delta) * (g22 + g33)) else code
+    if precise and code == 4:
+        # the closed form lost accuracy the pose itself allows (kinematics._refine)
+        px, py, pz, code, bound = _refine(px, py, pz, s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y,
+                                          s3z, c1s, c2s, c3s, sig, delta, hcmin, ccc, tol, bound)
     ok = code == 0
     nan = math.nan
     return (px if ok else nan, py if ok else nan, pz if ok else nan, code,
             bound if (ok or code == 4) else nan)
+
+
+@njit(inline="always", **_OPTS)
+def _refine(px, py, pz, s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
+            delta, hcmin, ccc, tol, bound0):
+    """Two Newton steps on the loop closure ``|T - S_i|^2 = c_i^2`` from ``T``, then the bound
+    from the residuals of the refined point itself (``kinematics._closure_bound``) and the
+    working side (``det(u) = u1 . n`` of the sign ``-sig``): (x, y, z, code 0 or 4, bound);
+    a refused pose keeps the closed form's point and ``bound0``."""
+    qx, qy, qz = px, py, pz
+    for _ in range(2):
+        u1x, u1y, u1z = px - s1x, py - s1y, pz - s1z
+        u2x, u2y, u2z = px - s2x, py - s2y, pz - s2z
+        u3x, u3y, u3z = px - s3x, py - s3y, pz - s3z
+        f1 = 0.5 * ((u1x * u1x + u1y * u1y + u1z * u1z) - c1s)
+        f2 = 0.5 * ((u2x * u2x + u2y * u2y + u2z * u2z) - c2s)
+        f3 = 0.5 * ((u3x * u3x + u3y * u3y + u3z * u3z) - c3s)
+        # U dT = f, U the rows u_i: Cramer with the cross products of the rows
+        ax, ay, az = u2y * u3z - u2z * u3y, u2z * u3x - u2x * u3z, u2x * u3y - u2y * u3x
+        bx, by, bz = u3y * u1z - u3z * u1y, u3z * u1x - u3x * u1z, u3x * u1y - u3y * u1x
+        cx, cy, cz = u1y * u2z - u1z * u2y, u1z * u2x - u1x * u2z, u1x * u2y - u1y * u2x
+        dU = u1x * ax + u1y * ay + u1z * az
+        px -= (ax * f1 + bx * f2 + cx * f3) / dU
+        py -= (ay * f1 + by * f2 + cy * f3) / dU
+        pz -= (az * f1 + bz * f2 + cz * f3) / dU
+    u1x, u1y, u1z = px - s1x, py - s1y, pz - s1z
+    u2x, u2y, u2z = px - s2x, py - s2y, pz - s2z
+    u3x, u3y, u3z = px - s3x, py - s3y, pz - s3z
+    r1 = abs((u1x * u1x + u1y * u1y + u1z * u1z) - c1s)
+    r2 = abs((u2x * u2x + u2y * u2y + u2z * u2z) - c2s)
+    r3 = abs((u3x * u3x + u3y * u3y + u3z * u3z) - c3s)
+    triple = (u1x * (u2y * u3z - u2z * u3y) + u1y * (u2z * u3x - u2x * u3z)
+              + u1z * (u2x * u3y - u2y * u3x))
+    err = ccc * (max(r1, max(r2, r3)) * hcmin + delta)
+    bound = err / abs(triple)
+    good = err <= tol * abs(triple) and triple * sig < 0.0
+    if good:
+        return px, py, pz, 0, bound
+    return qx, qy, qz, 4, bound0
 
 
 @njit(**_OPTS)
@@ -585,10 +628,13 @@ def _fwd_block(blk, nb, T, tA, tB, Q, qA, qB, B, out, reason, reach, bnd):
         reason[o] = code[i]
         reach[o] = code[i] == 0
         bnd[o] = BD[i]
-        big = big or code[i] == 1 or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)
-    if big:  # rare: huge angles need libm's exact argument reduction, misses the precise test
+        big = (big or code[i] == 1 or code[i] == 4
+               or not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT))
+    if big:  # rare: huge angles need libm's exact argument reduction, codes 1 and 4 the precise
+        # miss test and the refinement
         for i in range(m):
-            if code[i] != 1 and max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT:
+            if (code[i] != 1 and code[i] != 4
+                    and max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT):
                 continue
             o = o0 + i
             libm = not (max(abs(T1[i]), abs(T2[i]), abs(T3[i])) < SINCOS_LIMIT)

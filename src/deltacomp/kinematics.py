@@ -73,8 +73,10 @@ __all__ = [
     "loop_vectors",
     "loop_jacobian",
     "conditioning",
+    "pose_conditioning",
     "Amplification",
     "amplification",
+    "pose_amplification",
     "DEFAULT_MAX_AMPLIFICATION",
     "backend",
     "set_backend",
@@ -625,6 +627,8 @@ def _reference_solve_forward(theta: ArrayLike, chains: ChainArrays) -> ForwardRe
     reason[~(bound <= tol)] = 4
     reason[miss | ~np.isfinite(rem)] = 1
     reason[degenerate] = 2
+    if (reason == 4).any():  # the closed form lost accuracy the pose may allow: refine
+        P, bound, reason = _refine(P, S, cs, delta, cmin, tol, _home_sign(chains), bound, reason)
     reason[~np.isfinite(np.broadcast_to(np.asarray(theta, dtype=float), S.shape[:-1])).all(axis=-1)] = 3
     ok = reason == 0
     return ForwardResult(points=np.where(ok[..., None], P, np.nan), reachable=ok, reason=reason,
@@ -645,6 +649,36 @@ def _miss(rem, hh, g22, g33, g23, b2, b3, det, c1s, delta):
            + (4.0 * delta * delta) * hh * (g22 + g33)) / det
     excess = -rem - 1e-12 * c1s
     return (excess > 0.0) & (excess * excess > 8.0 * hh * dh2)
+
+
+def _refine(P, S, cs, delta, cmin, tol, sig, bound, reason):
+    """Two Newton steps on the loop closure ``|T - S_i|^2 = c_i^2`` for the poses of reason 4,
+    then their bound from the refined point's own residuals; accepted (reason 0) if it meets
+    ``tol`` and stays on the working side (``det(u)`` of the sign ``-sig``). Near a parallel
+    singularity the closed form (radical plane, then the line through it) can lose far more
+    than the pose's conditioning allows (seed 7155 of the round-trip test: |det| 1.8e-3, bound
+    6.7e-6 mm before, 1e-12 mm after). The formulas of ``_fast._refine``."""
+    idx = np.nonzero(reason == 4)
+    T = P[idx]
+    Sk, csk = S[idx], cs[idx]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for _ in range(2):
+            u = T[..., None, :] - Sk
+            f = 0.5 * (np.einsum("...ik,...ik->...i", u, u) - csk)
+            C = np.stack([np.cross(u[..., 1, :], u[..., 2, :]), np.cross(u[..., 2, :], u[..., 0, :]),
+                          np.cross(u[..., 0, :], u[..., 1, :])], axis=-1)  # U^-1 = C / det U
+            dU = np.einsum("...k,...k->...", u[..., 0, :], C[..., :, 0])
+            T = T - np.einsum("...ij,...j->...i", C, f) / dU[..., None]
+        b = _closure_bound(T, Sk, csk, np.broadcast_to(delta, reason.shape)[idx],
+                           np.broadcast_to(cmin, reason.shape)[idx])
+        u = T[..., None, :] - Sk
+        side = np.einsum("...k,...k->...", u[..., 0, :], np.cross(u[..., 1, :], u[..., 2, :]))
+        good = (b <= np.broadcast_to(tol, reason.shape)[idx]) & (side * np.broadcast_to(sig, reason.shape)[idx] < 0)
+    P, bound, reason = P.copy(), bound.copy(), reason.copy()
+    P[idx] = np.where(good[..., None], T, P[idx])
+    bound[idx] = np.where(good, b, bound[idx])
+    reason[idx] = np.where(good, 0, 4)
+    return P, bound, reason
 
 
 def _closure_bound(P, S, cs, delta, cmin):
@@ -787,8 +821,39 @@ class Conditioning:
     serial: NDArray[np.float64]
 
 
-def conditioning(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Conditioning:
-    """Conditioning of the poses ``(points, theta)`` of a robot (points must match theta)."""
+def _robot_first(name: str, first, points, theta, array_level):
+    """The robot-first form ``name(robot, points, theta=None)`` (theta: the robot's own inverse
+    of points, NaN where unreachable), or the deprecated ``name(points, theta, chains)``."""
+    if hasattr(first, "chains") and callable(first.chains):
+        p = as_batch3(points, "points")
+        th = first.inverse(p, unreachable="nan") if theta is None else theta
+        return array_level(p, th, first.chains())
+    import warnings
+
+    warnings.warn(f"{name}(points, theta, chains) is deprecated: use {name}(robot, points[, theta]) "
+                  f"or kinematics.pose_{name}(points, theta, chains)", DeprecationWarning, stacklevel=3)
+    return array_level(first, points, theta)
+
+
+def conditioning(robot, points: ArrayLike, theta: ArrayLike | None = None) -> Conditioning:
+    """Conditioning of ``robot`` at ``points (..., 3)`` mm with the driving angles ``theta``
+    (default: its own inverse of the points; NaN where unreachable). See
+    :func:`pose_conditioning`, which takes the chain arrays instead of a robot. The earlier form
+    ``conditioning(points, theta, chains)`` still works, with a DeprecationWarning."""
+    return _robot_first("conditioning", robot, points, theta, pose_conditioning)
+
+
+def amplification(robot, points: ArrayLike, theta: ArrayLike | None = None) -> "Amplification":
+    """Error amplification (:class:`Amplification`, mm/mm and mm/rad) of ``robot`` at ``points``
+    with the driving angles ``theta`` (default: its own inverse). See
+    :func:`pose_amplification`; the earlier form ``amplification(points, theta, chains)`` still
+    works, with a DeprecationWarning."""
+    return _robot_first("amplification", robot, points, theta, pose_amplification)
+
+
+def pose_conditioning(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Conditioning:
+    """Conditioning of the poses ``(points, theta)`` of the robot(s) ``chains`` (points must
+    match theta)."""
     u = loop_vectors(points, theta, chains)
     t = elbow_tangents(theta, chains)
     un = u / np.linalg.norm(u, axis=-1, keepdims=True)
@@ -844,7 +909,7 @@ class Amplification:
         return self.length > max_amplification
 
 
-def amplification(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Amplification:
+def pose_amplification(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Amplification:
     """Error amplification of the poses ``(points (..., 3) mm, theta (..., 3) rad)``: the closed
     loop's ``dT = U^-1 (length errors along the arms)`` and ``dT/dtheta``.
 

@@ -63,7 +63,7 @@ class RotaryDelta:
         }
 
     def amplification(self, points: ArrayLike, theta: ArrayLike, chains: ChainArrays):
-        return kin.amplification(points, theta, chains)
+        return kin.pose_amplification(points, theta, chains)
 
     def plot_frame(self, robot: Any, point: ArrayLike = (0.0, -500.0, 0.0), ax=None):
         from .rotary_frame import plot_frame
