@@ -131,11 +131,6 @@ class CompensationResult:
     tol: float
 
     @property
-    def error_before_norm(self) -> NDArray[np.float64]:
-        """``|error_before|`` (...), mm."""
-        return np.linalg.norm(self.error_before, axis=-1)
-
-    @property
     def residual_norm(self) -> NDArray[np.float64]:
         """``|residual|`` (...), mm."""
         return np.linalg.norm(self.residual, axis=-1)

@@ -229,6 +229,7 @@ class Measurements:
         return [b.kind.pose_label(j, r) for b in self.rows for j in range(b.kind.n_poses) for r in range(len(b))]
 
     def row_labels(self) -> list[str]:
+        """One label per row, in block order: ``'positions row 3'``, ``'heights row 1'``."""
         return [label for b in self.rows for label in b.labels]
 
     def equation_mask(self, rows: Sequence[NDArray[np.bool_]]) -> NDArray[np.bool_]:

@@ -86,7 +86,7 @@ def _good_poses(nominal: DeltaRobot, pts: NDArray[np.float64], max_cond: float):
     if ok.any():
         c = pose_conditioning(pts[ok], res.theta[ok], nominal.chains())
         amp = pose_amplification(pts[ok], res.theta[ok], nominal.chains()).length
-        # never plan a near-singular pose (issue 16), whatever max_cond allows
+        # never plan a near-singular pose, whatever max_cond allows
         ok[np.flatnonzero(ok)[~((c.cond < max_cond) & (amp <= DEFAULT_MAX_AMPLIFICATION))]] = False
     return res.theta, ok
 
