@@ -132,3 +132,42 @@ def test_monte_carlo_chunks_run_with_the_callers_backend(monkeypatch):
     with dc.backend("numpy"):
         one = dc.run_monte_carlo(robot, dc.Tolerances.paper_table2(), pts, 4096, seed=1, workers=1)
     assert res.identical(one)
+
+
+def test_one_scope_object_entered_by_two_threads():
+    """The tokens live in the entering context (review: a shared scope object popped the other
+    thread's token)."""
+    import time
+
+    NP = dc.backend("numpy")
+    errors, seen = [], []
+
+    def worker(pause):
+        try:
+            with NP:
+                time.sleep(pause)
+                seen.append(dc.backend())
+        except Exception as exc:  # pragma: no cover - the failure being tested
+            errors.append(exc)
+
+    ts = [threading.Thread(target=worker, args=(p,)) for p in (0.05, 0.2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert not errors and seen == ["numpy", "numpy"]
+
+
+def test_threads_alone_keeps_the_backend_in_effect():
+    with dc.backend("numpy"), dc.backend(threads=2):
+        assert dc.backend() == "numpy" and backends.threads() == 2
+
+
+def test_objects_of_another_registry_are_refused():
+    from deltacomp.geometry import _unpickle_error_params
+
+    with pytest.raises(dc.ParameterError, match="DELTACOMP_PLUGINS"):
+        _unpickle_error_params(("da", "toy"), {"da": 0.1})
+    e = dc.ErrorParams(da=0.1)
+    t = dc.Tolerances.paper_table2()
+    assert pickle.loads(pickle.dumps(e)) == e and pickle.loads(pickle.dumps(t)) == t

@@ -109,3 +109,10 @@ def test_a_toy_source_flows_through_the_registry_alone(tmp_path):
     assert out["candidates_have_dl"]
     assert any("dl_" in d and "dc_" in d for d in out["dependencies"]), out["dependencies"]
     assert out["calibrated_error_mm"] < 1e-6  # noise-free: the fit reproduces the toy robot
+
+
+def test_a_missing_plugin_is_named():
+    env = dict(os.environ, DELTACOMP_PLUGINS="no_such_plugin_module")
+    r = subprocess.run([sys.executable, "-c", "import deltacomp"], capture_output=True, text=True,
+                       env=env, timeout=120)
+    assert r.returncode != 0 and "DELTACOMP_PLUGINS" in r.stderr and "no_such_plugin_module" in r.stderr

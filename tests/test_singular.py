@@ -239,3 +239,27 @@ def test_calibration_names_near_singular_measured_poses_and_never_plans_one(tmp_
 
     ns = json.loads(rep.read_text())["near_singular"]
     assert ns["count"] == 1 and ns["first"][0]["amplification_mm_per_mm"] > 15
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_one_pose_that_needs_the_refinement(backend):
+    """A single pose (0-d reason arrays) through the Newton refinement (review: the NumPy path
+    raised 'Calling nonzero on 0d arrays'); the same answer as in a batch."""
+    robot = dc.load_robot("paper-table2")
+    t = np.array([0.16055384, 1.54938221, 1.55031439])
+    with kin.use_backend(backend):
+        one = robot.solve_forward(t)
+        many = robot.solve_forward(np.stack([t, t]))
+    assert int(one.reason) == 0 and np.allclose(one.points, many.points[0], atol=1e-9)
+    assert float(one.bound) <= kin.FORWARD_RTOL * robot.c
+
+
+def test_plot_does_not_change_what_errors_writes(tmp_path):
+    P = shell_points(np.random.default_rng(5), 6, 1e-6)
+    inp = tmp_path / "p.csv"
+    inp.write_text("x_mm,y_mm,z_mm\n" + "\n".join(",".join(repr(float(v)) for v in p) for p in P) + "\n")
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    args = ["errors", "--robot", "paper", "--in", inp, "--model", "linear", "--allow-singular"]
+    assert _run(*args, "--out", a) == 0
+    assert _run(*args, "--out", b, "--plot", tmp_path / "f.png") == 0
+    assert a.read_bytes() == b.read_bytes()

@@ -439,7 +439,7 @@ def _spheres(s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
             bound if (ok or code == 4) else nan)
 
 
-@njit(inline="always", **_OPTS)
+@njit(**_OPTS)  # not inlined: compiled once, called only on the rare reason-4 poses
 def _refine(px, py, pz, s1x, s1y, s1z, s2x, s2y, s2z, s3x, s3y, s3z, c1s, c2s, c3s, sig,
             delta, hcmin, ccc, tol, bound0):
     """Two Newton steps on the loop closure ``|T - S_i|^2 = c_i^2`` from ``T``, then the bound

@@ -66,6 +66,8 @@ _default: list[str] = []  # [] until decided
 _scoped: contextvars.ContextVar[str | None] = contextvars.ContextVar("deltacomp_backend", default=None)
 _scoped_threads: contextvars.ContextVar[int | None] = contextvars.ContextVar(
     "deltacomp_threads", default=None)
+_token_stack: contextvars.ContextVar[tuple] = contextvars.ContextVar("deltacomp_backend_tokens",
+                                                                     default=())
 
 
 def register_backend(name: str, loader: Callable[[], ModuleType | None]) -> None:
@@ -156,14 +158,18 @@ class _Scope:
             raise ValueError(f"threads: expected a whole number >= 1, got {n_threads!r}")
         self.name = name
         self.threads = None if n_threads is None else int(n_threads)
-        self._tokens: list[tuple[contextvars.Token, contextvars.Token]] = []
 
     def __enter__(self) -> "_Scope":
-        self._tokens.append((_scoped.set(self.name), _scoped_threads.set(self.threads)))
+        # the tokens live in the entering context, not on this object, so one scope object may
+        # be entered by several threads or tasks at once
+        tokens = (_scoped.set(self.name), _scoped_threads.set(self.threads))
+        _token_stack.set(_token_stack.get() + (tokens,))
         return self
 
     def __exit__(self, *exc: Any) -> None:
-        t_name, t_threads = self._tokens.pop()
+        stack = _token_stack.get()
+        t_name, t_threads = stack[-1]
+        _token_stack.set(stack[:-1])
         _scoped_threads.reset(t_threads)
         _scoped.reset(t_name)
 
@@ -184,8 +190,8 @@ def backend(name: str | None = None, *, threads: int | None = None):
     """The backend in effect (``backend()`` -> ``'numba'`` or ``'numpy'``), or, with a name, a
     context manager that selects it for a block: ``with backend("numpy"): ...``.
 
-    ``threads`` (with a name) sets the batched kernels' thread count inside the block.
-    ``None`` as the name inside a block means "the process default" for that block.
+    ``threads`` sets the batched kernels' thread count inside the block; ``backend(threads=2)``
+    keeps the backend in effect.
 
     Raises
     ------
@@ -196,7 +202,7 @@ def backend(name: str | None = None, *, threads: int | None = None):
     """
     if name is None and threads is None:
         return _current()
-    return _Scope(_default_name() if name is None else name, threads)
+    return _Scope(_current() if name is None else name, threads)
 
 
 def kernels() -> ModuleType | None:

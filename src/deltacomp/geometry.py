@@ -37,7 +37,7 @@ from . import kinematics as _kin
 from .families import get_family
 from ._chains import ChainArrays, param_table
 from .exceptions import ParameterError, RobotFileError
-from .parameters import N_PARAMS, REGISTRY
+from .parameters import N_PARAMS, PLUGINS_ENV, REGISTRY
 
 __all__ = [
     "ERROR_SOURCES",
@@ -139,6 +139,24 @@ class _ErrorParamsMethods:
     def scaled(self, factor: float) -> "ErrorParams":
         """All errors multiplied by ``factor``."""
         return type(self).from_vector(self.as_vector() * factor)
+
+    def __reduce__(self):
+        # the source names travel with the values: a process with other plugins refuses them
+        return (_unpickle_error_params, (REGISTRY.names, {s.name: getattr(self, s.name) for s in REGISTRY}))
+
+
+def _unpickle_error_params(names: tuple[str, ...], values: dict[str, Any]) -> "ErrorParams":
+    check_same_sources(names, "ErrorParams")
+    return ErrorParams(**values)
+
+
+def check_same_sources(names: tuple[str, ...], what: str) -> None:
+    """Raise :class:`ParameterError` unless ``names`` are this process's registered sources (an
+    object pickled where other plugin sources were loaded)."""
+    if tuple(names) != REGISTRY.names:
+        raise ParameterError(
+            f"{what} was made with the error sources {list(names)}, this process has "
+            f"{list(REGISTRY.names)}: load the same plugins ({PLUGINS_ENV})")
 
 
 # A frozen dataclass with one field per registered source (parameters.REGISTRY, including

@@ -658,7 +658,7 @@ def _refine(P, S, cs, delta, cmin, tol, sig, bound, reason):
     singularity the closed form (radical plane, then the line through it) can lose far more
     than the pose's conditioning allows (seed 7155 of the round-trip test: |det| 1.8e-3, bound
     6.7e-6 mm before, 1e-12 mm after). The formulas of ``_fast._refine``."""
-    idx = np.nonzero(reason == 4)
+    idx = reason == 4  # a boolean mask: also for one pose (0-d reason), where nonzero() refuses
     T = P[idx]
     Sk, csk = S[idx], cs[idx]
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -674,7 +674,8 @@ def _refine(P, S, cs, delta, cmin, tol, sig, bound, reason):
         u = T[..., None, :] - Sk
         side = np.einsum("...k,...k->...", u[..., 0, :], np.cross(u[..., 1, :], u[..., 2, :]))
         good = (b <= np.broadcast_to(tol, reason.shape)[idx]) & (side * np.broadcast_to(sig, reason.shape)[idx] < 0)
-    P, bound, reason = P.copy(), bound.copy(), reason.copy()
+    # arrays (one pose gives 0-d values, which NumPy may hand back as scalars)
+    P, bound, reason = np.array(P, dtype=float), np.array(bound, dtype=float), np.array(reason)
     P[idx] = np.where(good[..., None], T, P[idx])
     bound[idx] = np.where(good, b, bound[idx])
     reason[idx] = np.where(good, 0, 4)

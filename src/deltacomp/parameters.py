@@ -201,7 +201,10 @@ def register_source(source: ErrorSource) -> None:
 def _load_plugins() -> None:
     names = [n.strip() for n in os.environ.get(PLUGINS_ENV, "").split(",") if n.strip()]
     for name in names:
-        importlib.import_module(name)
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            raise ImportError(f"{PLUGINS_ENV}: cannot import the plugin module {name!r}: {exc}") from exc
     try:
         eps = importlib.metadata.entry_points(group="deltacomp.sources")
     except Exception:  # a broken distribution's metadata must not stop deltacomp

@@ -228,11 +228,12 @@ def _with_reachable(args, names: list[str], arrays: list, ok: NDArray) -> None:
         arrays.append(np.where(ok, "true", "false"))
 
 
-def _errors_at(robot: DeltaRobot, pts: NDArray, ok: NDArray, model: str, table: CsvTable) -> NDArray:
+def _errors_at(robot: DeltaRobot, pts: NDArray, ok: NDArray, model: str, table: CsvTable,
+               *, unreachable: str = "raise") -> NDArray:
     out = np.full(pts.shape, np.nan)
     if ok.any():
         try:
-            out[ok] = position_error(robot, pts[ok], model)
+            out[ok] = position_error(robot, pts[ok], model, unreachable=unreachable)
         except SingularPoseError as exc:
             rows = np.flatnonzero(ok)
             raise _singular_rows(table, SingularPoseError(
@@ -251,7 +252,8 @@ def run_errors(args: argparse.Namespace) -> int:
     if plot and args.paper_fits and not table.has("t_s"):
         raise DeltaCompError(f"--paper-fits: {table.source} has no t_s column (the fits are "
                              "functions of the paper's time)")
-    ok, amp = _reachable(robot, table, pts, args, forward=(model == "exact" or plot is not None))
+    # the rows and columns written depend on the chosen model only (not on --plot)
+    ok, amp = _reachable(robot, table, pts, args, forward=(model == "exact"))
     dP = _errors_at(robot, pts, ok, model, table)
     names = ["dx_mm", "dy_mm", "dz_mm", "err_mm"]
     arrays = [dP[:, 0], dP[:, 1], dP[:, 2], np.linalg.norm(dP, axis=-1)]
@@ -265,8 +267,11 @@ def run_errors(args: argparse.Namespace) -> int:
             fits = {"paper's fit (section 5)": paper_fitted_errors(t)} if args.paper_fits else None
             return plot_total_error(t, curves, fits=fits, fig=f)
 
+        # the other models' curves: NaN where that model cannot be evaluated (e.g. the actual
+        # forward refuses a pose the linear model's rows include)
         fig = _models_figure(table, model, dP, MODELS,
-                             lambda m: _errors_at(robot, pts, ok, m, table), draw)
+                             lambda m: _errors_at(robot, pts, ok & ~(amp > _UNEVALUABLE_AMPLIFICATION),
+                                                  m, table, unreachable="nan"), draw)
     cols, rows = columns_from_arrays(table, names, arrays)
     write_csv(args.out, cols, rows)
     _save(fig, plot)

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..exceptions import ParameterError, RobotFileError
-from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot
+from ..geometry import ERROR_SOURCES, PER_CHAIN_SOURCES, SOURCE_UNITS, DeltaRobot, check_same_sources
 from ..parameters import N_PARAMS, REGISTRY
 
 __all__ = [
@@ -313,6 +313,11 @@ class InputGroup:
 class _TolerancesMethods:
     """The methods of :class:`Tolerances` (its fields come from the registry)."""
 
+    def __reduce__(self):
+        # the source names travel with the values (e.g. to a Dask worker): see ErrorParams
+        return (_unpickle_tolerances, (REGISTRY.names, {s.name: getattr(self, s.name) for s in REGISTRY},
+                                       self.source_file))
+
     def __post_init__(self) -> None:
         for s in ERROR_SOURCES:
             v = getattr(self, s)
@@ -484,6 +489,11 @@ Tolerances = make_dataclass(
     (uniform ``+-h``) or ``None`` (no error). Units are mm and rad.
     """},
 )
+
+
+def _unpickle_tolerances(names, values, source_file):
+    check_same_sources(names, "Tolerances")
+    return Tolerances(**values, source_file=source_file)
 
 
 def _parse_source(s: str, key: str, val: Any) -> SourceTolerance:
