@@ -33,7 +33,7 @@ from .geometry import ChainArrays, DeltaRobot, ErrorParams
 from .families import RobotFamily
 from .families.rotary import ROTARY
 from .parameters import N_PARAMS, REGISTRY
-from .kinematics import as_batch3, loop_vectors, solve_forward, solve_inverse
+from .kinematics import as_batch3, loop_vectors
 from .backends import kernels
 from .kinematics import param_table
 
@@ -201,9 +201,11 @@ def _paper_coefficients(
 
 
 def _nominal_pose(robot: DeltaRobot, points: ArrayLike, unreachable: str):
+    """The nominal robot, the points and their nominal inverse, through the robot's family."""
     nominal = robot.nominal()
     p = as_batch3(points, "points")
-    res = solve_inverse(p, nominal.chains())
+    fam = robot.family
+    res = fam.solve_inverse(p, fam.chains(nominal))
     if unreachable == "raise":
         res.raise_if_unreachable(p)
     return nominal, p, res
@@ -241,7 +243,8 @@ def transfer_coefficients(
                                          param_table(nominal.chains()))
         if not (bad & ok).any():
             return K if every else np.where(ok[..., None, None], K, np.nan)
-    K = parameter_jacobian(np.where(ok[..., None], p, 0.0), theta, nominal.chains(), check=False)
+    K = parameter_jacobian(np.where(ok[..., None], p, 0.0), theta, nominal.chains(), check=False,
+                           family=robot.family)
     u = loop_vectors(np.where(ok[..., None], p, 0.0), theta, nominal.chains())
     det = np.linalg.det(2.0 * u)
     _check_singular(u, det, ok)
@@ -278,7 +281,7 @@ def position_error(
         K = transfer_coefficients(robot, points, model, unreachable=unreachable)
         return K @ robot.errors.as_vector()
     nominal, p, res = _nominal_pose(robot, points, unreachable)
-    fw = solve_forward(res.theta, robot.chains())
+    fw = robot.family.solve_forward(res.theta, robot.family.chains(robot))
     if unreachable == "raise":
         fw.raise_if_unreachable(res.theta)
     return fw.points - p
