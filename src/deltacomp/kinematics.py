@@ -42,8 +42,6 @@ a block (per thread and task, :mod:`deltacomp.backends`), the environment variab
 
 from __future__ import annotations
 
-import contextlib
-
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,20 +133,6 @@ def set_backend(name: str | None) -> None:
         ``'numba'`` was asked for and numba cannot be imported.
     """
     _backends.set_default(name)
-
-
-@contextlib.contextmanager
-def keep_backend():
-    """Context manager: the process default and this context's selection before the block are
-    restored after it, whatever :func:`set_backend` or :func:`deltacomp.backends.select` calls
-    happen inside (the CLI runs each command in one)."""
-    saved = list(_backends._default)
-    token = _backends._scoped.set(_backends._scoped.get())
-    try:
-        yield
-    finally:
-        _backends._scoped.reset(token)
-        _backends._default[:] = saved
 
 
 def use_backend(name: str | None):

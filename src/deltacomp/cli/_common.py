@@ -14,7 +14,7 @@ from ..io import CsvTable, check_output_file, read_csv
 from ..kinematics import (
     DEFAULT_MAX_AMPLIFICATION,
     FORWARD_REASONS,
-    pose_amplification as kin_pose_amplification,
+    pose_amplification,
     describe_chain_reasons,
 )
 
@@ -141,12 +141,12 @@ def max_amplification(args: argparse.Namespace) -> float:
     return float(x)
 
 
-def pose_amplification(robot: DeltaRobot, pts: NDArray, theta: NDArray, ok: NDArray) -> NDArray:
+def rows_amplification(robot: DeltaRobot, pts: NDArray, theta: NDArray, ok: NDArray) -> NDArray:
     """``amplification(...).length`` (mm/mm) of ``robot`` at the rows ``ok`` of ``pts (n, 3)``
     with their driving angles ``theta (n, 3)`` rad; NaN elsewhere."""
     out = np.full(len(pts), np.nan)
     if ok.any():
-        out[ok] = kin_pose_amplification(pts[ok], theta[ok], robot.chains()).length
+        out[ok] = pose_amplification(pts[ok], theta[ok], robot.chains()).length
     return out
 
 

@@ -29,8 +29,15 @@ from ..calibration import (
 )
 from ..exceptions import DeltaCompError, InputFileError, ParameterError
 from ..io import atomic_write_text, columns_from_arrays, read_csv, to_json, write_csv
-from ..kinematics import pose_amplification
-from ._common import THETA_COLUMNS, add_robot_option, add_singular_options, check_outputs, robot_from_args
+from ._common import (
+    THETA_COLUMNS,
+    add_robot_option,
+    add_singular_options,
+    check_outputs,
+    max_amplification,
+    robot_from_args,
+    rows_amplification,
+)
 
 PAIR_COLUMNS = DISTANCE_COLUMNS[:6]  # thetaA1_deg..thetaA3_deg, thetaB1_deg..thetaB3_deg
 
@@ -218,6 +225,7 @@ def run_fit(args: argparse.Namespace) -> int:
             "(or use 'deltacomp calibrate plan ...' to plan poses)"
         )
     check_outputs(args.out, args.report, plot=args.plot)
+    limit_x = max_amplification(args)  # checked before anything is computed
     robot = robot_from_args(args)
     meas = read_measurements(*args.inp)
     res = calibrate(
@@ -225,7 +233,7 @@ def run_fit(args: argparse.Namespace) -> int:
         max_deviation_mm=args.max_deviation_mm, outlier_probability=args.outlier_probability,
     )
     report = res.to_dict()
-    report["near_singular"] = _near_singular_poses(res.robot, meas, args.max_amplification)
+    report["near_singular"] = _near_singular_poses(res.robot, meas, limit_x)
     report["robot_in"] = str(args.robot)
     report["measurements"] = {"files": list(args.inp), "position_rows": meas.n_positions,
                               "distance_rows": meas.n_distances}
@@ -270,24 +278,19 @@ def run_fit(args: argparse.Namespace) -> int:
 
 
 def _near_singular_poses(robot, meas, limit_x: float, *, listed: int = 5) -> dict:
-    """The measured poses (position rows, and both poses of distance rows) at which ``robot``
-    is near a parallel singularity: count and the first ``listed`` with their amplification."""
-    if not (np.isfinite(limit_x) and limit_x >= 1.0):
-        raise DeltaCompError(f"--max-amplification: expected a finite number >= 1 (mm/mm), got {limit_x!r}")
+    """The measured poses (every pose of every row, any kind) at which ``robot`` is near a
+    parallel singularity: count and the first ``listed`` with their amplification."""
     th = meas.all_theta
     fw = robot.solve_forward(th)
     amp = np.full(len(th), np.inf)  # refused by the forward (reason 4): near singular
     ok = fw.reachable
-    amp[ok] = pose_amplification(fw.points[ok], th[ok], robot.chains()).length
-    n, m = meas.n_positions, meas.n_distances
-    kinds = ["position row"] * n + ["distance row (pose A)"] * m + ["distance row (pose B)"] * m
-    rows = list(range(1, n + 1)) + list(range(1, m + 1)) * 2
+    amp[ok] = rows_amplification(robot, fw.points, th, ok)[ok]
+    labels = meas.pose_labels()
     bad = np.flatnonzero(amp > limit_x)
     return {
         "max_amplification_mm_per_mm": float(limit_x),
         "count": int(bad.size),
-        "first": [{"where": f"{kinds[i]} {rows[i]}", "amplification_mm_per_mm": float(amp[i])}
-                  for i in bad[:listed]],
+        "first": [{"where": labels[i], "amplification_mm_per_mm": float(amp[i])} for i in bad[:listed]],
     }
 
 

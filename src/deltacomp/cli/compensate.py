@@ -22,7 +22,7 @@ from ._common import (
     add_singular_options,
     max_amplification,
     numpy_for_small_input,
-    pose_amplification,
+    rows_amplification,
     read_points,
     robot_from_args,
     singular_rows_error,
@@ -99,6 +99,7 @@ def _failure_error(table: CsvTable, pts: np.ndarray, res: CompensationResult, ba
 
 
 def run_compensate(args: argparse.Namespace) -> int:
+    limit = max_amplification(args)  # checked before anything is computed
     robot = robot_from_args(args)
     table, pts = read_points(args.inp)
     numpy_for_small_input(len(pts))
@@ -117,11 +118,10 @@ def run_compensate(args: argparse.Namespace) -> int:
     why = out.reasons()
     # near a parallel singularity the robot is not controlled: the pose it takes at the desired
     # point (the actual robot with the command; the nominal pose where no command exists)
-    limit = max_amplification(args)
     have = np.isfinite(res.theta).all(axis=-1)
-    amp = pose_amplification(robot, pts, res.theta, have)
+    amp = rows_amplification(robot, pts, res.theta, have)
     nominal_ok = ~have & np.isfinite(res.theta_nominal).all(axis=-1)
-    amp[nominal_ok] = pose_amplification(robot.nominal(), pts, res.theta_nominal, nominal_ok)[nominal_ok]
+    amp[nominal_ok] = rows_amplification(robot.nominal(), pts, res.theta_nominal, nominal_ok)[nominal_ok]
     singular = amp > limit
     if singular.any() and not args.allow_singular:
         raise singular_rows_error(table, singular, pts, amp, limit)

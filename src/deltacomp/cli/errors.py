@@ -36,7 +36,7 @@ from ._common import (
     check_outputs,
     max_amplification,
     numpy_for_small_input,
-    pose_amplification,
+    rows_amplification,
     read_points,
     robot_from_args,
     singular_rows_error,
@@ -188,7 +188,7 @@ def _reachable(robot: DeltaRobot, table: CsvTable, pts: NDArray, args, *, forwar
     hint = ALLOW_UNREACHABLE_HINT if getattr(args, "offers_allow_unreachable", True) else None
     if not ok.all() and not args.allow_unreachable:
         raise unreachable_rows_error(table, ~ok, pts, res.reason, what="point", hint=hint)
-    amp = pose_amplification(nominal, pts, res.theta, ok)
+    amp = rows_amplification(nominal, pts, res.theta, ok)
     if forward:
         fw = robot.solve_forward(np.where(ok[:, None], res.theta, 0.0))
         refused = ok & (fw.reason == 4)
@@ -198,7 +198,7 @@ def _reachable(robot: DeltaRobot, table: CsvTable, pts: NDArray, args, *, forwar
                 table, bad, pts, fw.reason,
                 what="point (the actual robot driven by the nominal angles)", hint=hint)
         ok = ok & (fw.reachable | refused)
-        amp = np.fmax(amp, pose_amplification(robot, fw.points, res.theta, ok & fw.reachable))
+        amp = np.fmax(amp, rows_amplification(robot, fw.points, res.theta, ok & fw.reachable))
         amp[refused] = np.inf
     limit = max_amplification(args)
     singular = amp > limit

@@ -17,7 +17,7 @@ from ._common import (
     add_singular_options,
     max_amplification,
     numpy_for_small_input,
-    pose_amplification,
+    rows_amplification,
     warn_singular,
     read_angles,
     read_points,
@@ -85,7 +85,7 @@ def run_ik(args: argparse.Namespace) -> int:
         names.append("reachable")
         arrays.append(np.where(res.reachable, "true", "false"))
     limit = max_amplification(args)
-    amp = pose_amplification(robot, pts, res.theta, res.reachable)
+    amp = rows_amplification(robot, pts, res.theta, res.reachable)
     if args.amplification:
         names += SINGULAR_COLUMNS
         arrays += [amp, np.where(amp > limit, "true", "false")]
