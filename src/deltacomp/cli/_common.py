@@ -233,7 +233,13 @@ def open_chunks(path: str, columns=POINT_COLUMNS):
     # the system allocator gives freed chunks back; Arrow's default pool (jemalloc/mimalloc)
     # keeps them: measured ~20 MB lower peak RSS on 1e6 rows, the same speed
     pa.set_memory_pool(pa.system_memory_pool())
-    return read_chunks(path, columns, chunk_rows=chunk_rows())
+    # parsing on the second core while this one computes (the writer formats on it too:
+    # ChunkWriter(background=True)); two chunks ahead bound the memory
+    return read_chunks(path, columns, chunk_rows=chunk_rows(), prefetch=CLI_PREFETCH)
+
+
+#: Chunks the CLI's reading thread may be ahead (:func:`open_chunks`).
+CLI_PREFETCH = 2
 
 
 def output_columns(input_columns, names) -> list[str]:

@@ -227,7 +227,7 @@ def run_compensate(args: argparse.Namespace) -> int:
     # writing, the rest is still compensated to count and name the failures as for the whole
     # file, and nothing is written
     with open_chunks(args.inp) as reader, \
-            ChunkWriter(args.out, output_columns(reader.columns, names)) as writer:
+            ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
         for chunk in stream_chunks(reader):
             pts = chunk.floats  # in the robot file's frame (named so in the messages)
             P = paper_points(robot, pts)

@@ -454,7 +454,7 @@ def run_errors(args: argparse.Namespace) -> int:
         if plot and args.paper_fits and "t_s" not in reader.columns:
             raise DeltaCompError(f"--paper-fits: {reader.source} has no t_s column (the fits are "
                                  "functions of the paper's time)")
-        with ChunkWriter(args.out, output_columns(reader.columns, names)) as writer:
+        with ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
             for chunk in stream_chunks(reader):
                 pts = chunk.floats
                 P = paper_points(robot, pts)
@@ -555,7 +555,7 @@ def run_sensitivity(args: argparse.Namespace) -> int:
              + _singular_names(args))
     step = max(1, _LONG_ROWS // m)  # input rows per write
     with open_chunks(args.inp) as reader, \
-            ChunkWriter(args.out, output_columns(reader.columns, names)) as writer:
+            ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
         keep = [c for c in reader.columns if c not in set(names)]
         for chunk in stream_chunks(reader):
             pts = chunk.floats
@@ -821,7 +821,7 @@ def run_clearance(args: argparse.Namespace) -> int:
              ["worst_err_mm", "worst_dx_mm", "worst_dy_mm", "worst_dz_mm", "linear_equiv_err_mm"])
     names += _reachable_names(args) + _singular_names(args)
     with open_chunks(args.inp) as reader, \
-            ChunkWriter(args.out, output_columns(reader.columns, names)) as writer:
+            ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
         for chunk in stream_chunks(reader):
             pts = chunk.floats
             P = paper_points(robot, pts)

@@ -160,7 +160,7 @@ def run_ik(args: argparse.Namespace) -> int:
     warning = SingularWarning(limit)
     # streamed: one chunk at a time is read, solved and written (memory bounded by the chunk)
     with open_chunks(args.inp) as reader, \
-            ChunkWriter(args.out, output_columns(reader.columns, names)) as writer:
+            ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
         for chunk in stream_chunks(reader):
             pts = chunk.floats  # in the robot file's frame (named so in the messages)
             P = paper_points(robot, pts)
@@ -197,7 +197,7 @@ def run_fk(args: argparse.Namespace) -> int:
         names = fk_point_columns(reader.columns)
         if args.allow_unreachable:
             names.append("reachable")
-        with ChunkWriter(args.out, output_columns(reader.columns, names)) as writer:
+        with ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
             for chunk in stream_chunks(reader):
                 deg = chunk.floats
                 res = robot.solve_forward(driving_from_file(robot, deg))

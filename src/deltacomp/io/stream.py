@@ -33,7 +33,9 @@ output; reductions (counts of unreachable rows, summaries) are accumulated over 
 from __future__ import annotations
 
 import io
+import queue
 import re
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
@@ -175,15 +177,76 @@ def _floats(source: str, col: Any, name: str, where, allow_nan: bool) -> NDArray
     return v
 
 
+# --------------------------------------------------------------------------- threads
+#: Seconds a stopping reader or writer thread is waited for (a regular file's block is read
+#: and parsed in milliseconds; a FIFO whose writer stalls is left to the daemon thread).
+_JOIN_S = 10.0
+
+
+def _put(q: "queue.Queue", item: Any, stop: threading.Event) -> bool:
+    """Put ``item`` on the bounded queue ``q`` unless ``stop`` is set first."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.05)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+class _Ahead:
+    """Items of ``source`` produced by a daemon thread at most ``depth`` ahead of the caller,
+    in order; an exception of the thread is raised to the caller at its place in the order
+    (the chunks before it are delivered first, as without the thread)."""
+
+    def __init__(self, source: Iterator[Any], depth: int):
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._source = source
+        self._thread = threading.Thread(target=self._run, name="deltacomp-read-ahead",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            for item in self._source:
+                if not _put(self._q, (True, item), self._stop):
+                    return
+            _put(self._q, (False, None), self._stop)
+        except BaseException as exc:  # delivered to the caller, in order
+            _put(self._q, (False, exc), self._stop)
+
+    def __iter__(self) -> Iterator[Any]:
+        try:
+            while True:
+                ok, item = self._q.get()
+                if ok:
+                    yield item
+                elif item is None:
+                    return
+                else:
+                    raise item
+        finally:
+            self.stop()
+
+    def stop(self) -> None:
+        """Stop the thread (it finishes the block at hand) and wait for it."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(_JOIN_S)
+
+
 # --------------------------------------------------------------------------- reader
 class ChunkReader:
     """An open input file read in chunks; see :func:`read_chunks`."""
 
     def __init__(self, path: str | Path, float_columns: Sequence[str] = (), *,
                  chunk_rows: int = DEFAULT_CHUNK_ROWS, allow_nan: bool = False, min_rows: int = 1,
-                 block_bytes: int = CSV_BLOCK_BYTES):
+                 block_bytes: int = CSV_BLOCK_BYTES, prefetch: int = 0):
         if int(chunk_rows) < 1:
             raise InputFileError(f"chunk_rows: expected a positive number of rows, got {chunk_rows!r}")
+        self.prefetch = max(int(prefetch), 0)
+        self._ahead: _Ahead | None = None
         self.float_columns = tuple(float_columns)
         self.chunk_rows, self.allow_nan, self.min_rows = int(chunk_rows), allow_nan, min_rows
         self.block_bytes = max(int(block_bytes), READ_BLOCK_BYTES + 1)
@@ -325,7 +388,7 @@ class ChunkReader:
         try:
             table = pcsv.read_csv(
                 io.BytesIO(body),
-                read_options=pcsv.ReadOptions(column_names=names),
+                read_options=pcsv.ReadOptions(column_names=names, use_threads=False),
                 parse_options=pcsv.ParseOptions(newlines_in_values=False, ignore_empty_lines=False),
                 convert_options=pcsv.ConvertOptions(
                     column_types={n: pa.string() for n in names},
@@ -403,6 +466,14 @@ class ChunkReader:
 
     # ---- chunks
     def __iter__(self) -> Iterator[Chunk]:
+        if not self.prefetch:
+            return self._chunks()
+        if self._ahead is not None:
+            raise RuntimeError("a ChunkReader with prefetch is iterated once")
+        self._ahead = _Ahead(self._chunks(), self.prefetch)
+        return iter(self._ahead)
+
+    def _chunks(self) -> Iterator[Chunk]:
         import pyarrow as pa
 
         tables = self._parquet_tables() if self.parquet else self._csv_tables()
@@ -444,6 +515,8 @@ class ChunkReader:
     def close(self) -> None:
         import sys
 
+        if self._ahead is not None:  # the reading thread stops before its file closes
+            self._ahead.stop()
         fh, self._fh = self._fh, None
         if fh is not None and fh is not getattr(sys.stdin, "buffer", None):
             fh.close()
@@ -480,7 +553,7 @@ def _nth_line_end(data: bytes, k: int) -> int:
 
 def read_chunks(path: str | Path, float_columns: Sequence[str] = (), *,
                 chunk_rows: int = DEFAULT_CHUNK_ROWS, allow_nan: bool = False,
-                min_rows: int = 1) -> ChunkReader:
+                min_rows: int = 1, prefetch: int = 0) -> ChunkReader:
     """Open a CSV (``'-'``: standard input) or ``.parquet`` file to read in chunks.
 
     Parameters
@@ -496,6 +569,11 @@ def read_chunks(path: str | Path, float_columns: Sequence[str] = (), *,
     min_rows : int
         Fewer data rows in the whole file raise :class:`InputFileError` at the end of the
         iteration (a command writing through :class:`ChunkWriter` then writes nothing).
+    prefetch : int
+        With ``prefetch=k > 0`` a thread reads and parses up to ``k`` chunks ahead while the
+        caller works on the current one (Arrow's parsing and conversion release the GIL: the
+        second core does them); the chunks, their numbers and every error are the same, in the
+        same order. Memory: ``k + 2`` chunks instead of one. The reader is then iterated once.
 
     Returns
     -------
@@ -504,7 +582,7 @@ def read_chunks(path: str | Path, float_columns: Sequence[str] = (), *,
         it as a context manager to close the file.
     """
     return ChunkReader(path, float_columns, chunk_rows=chunk_rows, allow_nan=allow_nan,
-                       min_rows=min_rows)
+                       min_rows=min_rows, prefetch=prefetch)
 
 
 # --------------------------------------------------------------------------- writer
@@ -581,9 +659,15 @@ class ChunkWriter(CommitOnExit):
         The output columns, in order; every :meth:`write` gives each of them.
     comment : str, optional
         Lines written first as ``# ...`` (CSV) or kept in the Parquet file's metadata.
+    background : bool
+        Format and write in a thread while the caller computes the next chunk (Arrow's
+        formatting releases the GIL: the second core does it). :meth:`write` then takes a copy
+        of NumPy inputs (Arrow arrays are immutable), and an error of the thread (a full disk)
+        is raised by the next :meth:`write` or by :meth:`commit`; the bytes are the same.
     """
 
-    def __init__(self, path: str | Path, columns: Sequence[str], *, comment: str | None = None):
+    def __init__(self, path: str | Path, columns: Sequence[str], *, comment: str | None = None,
+                 background: bool = False):
         self.path = path
         self.columns = list(columns)
         if len(set(self.columns)) != len(self.columns):
@@ -593,6 +677,7 @@ class ChunkWriter(CommitOnExit):
         self.rows_written = 0
         self._out = AtomicOutput(path)
         self._pq = None
+        self._behind: _Behind | None = None
         if not self.parquet:
             import csv
 
@@ -605,20 +690,13 @@ class ChunkWriter(CommitOnExit):
             except OSError as exc:  # a full disk names the output, not its temporary
                 self._out.abort()
                 raise _named(exc, path) from None
+        if background:
+            self._behind = _Behind(self._write_checked)
 
     def write(self, data: Mapping[str, Any]) -> None:
         """Append rows: ``data`` maps every output column to a 1-D array (floats, ints, bools,
         text or Arrow arrays) of one common length. An ``OSError`` (a full disk) names the
         output, not its temporary."""
-        try:
-            self._write(data)
-        except OSError as exc:
-            raise _named(exc, self.path) from None
-
-    def _write(self, data: Mapping[str, Any]) -> None:
-        import pyarrow as pa
-        import pyarrow.compute as pc
-
         missing = [c for c in self.columns if c not in data]
         if missing:
             raise ValueError(f"write: missing column(s) {missing}")
@@ -628,6 +706,25 @@ class ChunkWriter(CommitOnExit):
             raise ValueError(f"write: columns of different lengths {lengths}")
         if n == 0:
             return
+        if self._behind is None:
+            self._write_checked(data, n)
+            return
+        import pyarrow as pa
+
+        # the thread formats later: a copy of what the caller may still change
+        owned = {c: (data[c] if isinstance(data[c], (pa.Array, pa.ChunkedArray))
+                     else np.array(data[c])) for c in self.columns}
+        self._behind.put((owned, n))
+
+    def _write_checked(self, data: Mapping[str, Any], n: int) -> None:
+        try:
+            self._write(data, n)
+        except OSError as exc:
+            raise _named(exc, self.path) from None
+
+    def _write(self, data: Mapping[str, Any], n: int) -> None:
+        import pyarrow as pa
+        import pyarrow.compute as pc
         if self.parquet:
             import pyarrow.parquet as pq
 
@@ -665,6 +762,8 @@ class ChunkWriter(CommitOnExit):
 
     def commit(self) -> None:
         """Finish the file and put it into place."""
+        if self._behind is not None:
+            self._behind.finish()  # raises the thread's error, if any
         if self._pq is not None:
             self._pq.close()
         elif self.parquet:  # no rows: still a valid, empty Parquet file with the columns
@@ -677,7 +776,63 @@ class ChunkWriter(CommitOnExit):
 
     def abort(self) -> None:
         """Leave the target as it was."""
+        if self._behind is not None:
+            self._behind.stop()
         self._out.abort()
+
+
+class _Behind:
+    """Calls of ``work(*item)`` for the items put, in order, by a daemon thread at most two
+    items behind the caller; its first exception is raised by the next :meth:`put` or by
+    :meth:`finish` (the later items are dropped)."""
+
+    def __init__(self, work):
+        self._work = work
+        self._q: queue.Queue = queue.Queue(maxsize=2)
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="deltacomp-write-behind",
+                                        daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                item = self._q.get(timeout=0.05)
+            except queue.Empty:
+                if self._stop.is_set():
+                    return
+                continue
+            if item is None:
+                return
+            if self._error is None and not self._stop.is_set():
+                try:
+                    self._work(*item)
+                except BaseException as exc:
+                    self._error = exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            exc, self._error = self._error, None
+            self._stop.set()
+            raise exc
+
+    def put(self, item: Any) -> None:
+        self._raise()
+        if not _put(self._q, item, self._stop):
+            self._raise()
+
+    def finish(self) -> None:
+        """Wait for every item to be done; raise the thread's error, if any."""
+        _put(self._q, None, self._stop)
+        self._thread.join()
+        self._raise()
+
+    def stop(self) -> None:
+        """Drop what is left and wait for the item at hand."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(_JOIN_S)
 
 
 

@@ -1,0 +1,147 @@
+"""The threaded forms of :mod:`deltacomp.io.stream` (issue 14): ``read_chunks(prefetch=k)`` reads
+ahead in a thread and ``ChunkWriter(background=True)`` formats and writes behind, as the CLI uses
+them. The chunks, their row and line numbers, every error (at its place in the order) and the
+bytes written are those of the plain forms; the threads stop when the caller stops."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from deltacomp.exceptions import InputFileError
+from deltacomp.io import ChunkWriter, read_chunks
+
+XYZ = ["x_mm", "y_mm", "z_mm"]
+
+
+def write_points(path, n, bad_row=None, comment_every=0):
+    rng = np.random.default_rng(1)
+    lines = ["x_mm,y_mm,z_mm,id"]
+    for i in range(n):
+        if comment_every and i % comment_every == 0:
+            lines.append(f"# comment before row {i + 1}")
+        x, y, z = (float(v) for v in rng.uniform(-100, 100, 3))
+        cell = "oops" if bad_row == i + 1 else repr(y)
+        lines.append(f"{x!r},{cell},{z!r},p{i}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def threads_named(prefix):
+    return [t for t in threading.enumerate() if t.name.startswith(prefix) and t.is_alive()]
+
+
+@pytest.mark.parametrize("chunk_rows, prefetch", [(1, 1), (7, 2), (64, 3), (10_000, 2)])
+def test_prefetch_gives_the_same_chunks(tmp_path, chunk_rows, prefetch):
+    p = tmp_path / "p.csv"
+    write_points(p, 500, comment_every=37)
+    with read_chunks(p, XYZ, chunk_rows=chunk_rows) as r:
+        plain = list(r)
+    with read_chunks(p, XYZ, chunk_rows=chunk_rows, prefetch=prefetch) as r:
+        ahead = list(r)
+        assert r.rows_read == 500
+    assert len(plain) == len(ahead)
+    for a, b in zip(plain, ahead):
+        assert a.floats.tobytes() == b.floats.tobytes()
+        assert (a.rows == b.rows).all() and (a.lines == b.lines).all()
+        assert a.text("id") == b.text("id")
+    assert not threads_named("deltacomp-read-ahead")
+
+
+@pytest.mark.parametrize("prefetch", [1, 2, 8])
+def test_a_bad_cell_in_a_later_chunk_comes_after_the_good_chunks(tmp_path, prefetch):
+    p = tmp_path / "p.csv"
+    write_points(p, 300, bad_row=250)
+    seen = []
+    with read_chunks(p, XYZ, chunk_rows=16, prefetch=prefetch) as r:
+        with pytest.raises(InputFileError, match=r"data row 250 \(line 251\), column 'y_mm': 'oops'"):
+            for chunk in r:
+                seen.append(int(chunk.rows[-1]))
+    assert seen == list(range(16, 241, 16))  # every chunk before the bad one, in order
+    assert not threads_named("deltacomp-read-ahead")
+
+
+def test_leaving_early_stops_the_reading_thread(tmp_path):
+    p = tmp_path / "p.csv"
+    write_points(p, 2000)
+    with read_chunks(p, XYZ, chunk_rows=8, prefetch=2) as r:
+        for k, _ in enumerate(r):
+            if k == 3:
+                break
+    assert not threads_named("deltacomp-read-ahead")
+
+
+def test_a_prefetching_reader_is_iterated_once(tmp_path):
+    p = tmp_path / "p.csv"
+    write_points(p, 10)
+    with read_chunks(p, XYZ, prefetch=1) as r:
+        list(r)
+        with pytest.raises(RuntimeError, match="iterated once"):
+            iter(r)
+
+
+def test_too_few_rows_raised_through_the_thread(tmp_path):
+    p = tmp_path / "p.csv"
+    p.write_text("x_mm,y_mm,z_mm\n# no data\n")
+    with read_chunks(p, XYZ, prefetch=2) as r:
+        with pytest.raises(InputFileError, match="no data rows"):
+            list(r)
+
+
+def write_all(path, chunks, background, mutate=False):
+    with ChunkWriter(path, ["id", "a_mm", "b_deg", "ok"], background=background) as w:
+        for ids, a, b, ok in chunks:
+            w.write({"id": ids, "a_mm": a, "b_deg": b, "ok": ok})
+            if mutate:  # the caller reuses its buffers: what was written must not change
+                a[:] = np.nan
+                b[:] = -1.0
+
+
+def some_chunks(k=9, n=1000):
+    rng = np.random.default_rng(2)
+    out = []
+    for j in range(k):
+        a = rng.standard_normal(n) * 10.0 ** rng.integers(-8, 12, n)
+        out.append((np.array([f"r{j}_{i}" for i in range(n)]), a, rng.uniform(-180, 180, n),
+                    np.where(a > 0, "true", "false")))
+    return out
+
+
+@pytest.mark.parametrize("name", ["o.csv", "o.parquet"])
+def test_background_writer_writes_the_same_bytes(tmp_path, name):
+    plain, behind = tmp_path / "plain", tmp_path / "behind"
+    plain.mkdir(), behind.mkdir()
+    write_all(plain / name, some_chunks(), background=False)
+    write_all(behind / name, some_chunks(), background=True, mutate=True)
+    if name.endswith(".csv"):
+        assert (plain / name).read_bytes() == (behind / name).read_bytes()
+    else:
+        import pyarrow.parquet as pq
+
+        assert pq.read_table(plain / name).equals(pq.read_table(behind / name))
+    assert not threads_named("deltacomp-write-behind")
+
+
+def test_an_error_in_the_writing_thread_is_raised_and_nothing_is_written(tmp_path):
+    out = tmp_path / "o.csv"
+    out.write_text("old")
+    chunks = some_chunks(k=4)
+    ids, a, b, ok = chunks[2]
+    chunks[2] = (ids, a.astype(complex), b, ok)  # the thread refuses complex values
+    with pytest.raises(ValueError, match="complex values cannot be written"):
+        write_all(out, chunks, background=True)
+    assert out.read_text() == "old"
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["o.csv"]  # no temporary left
+    assert not threads_named("deltacomp-write-behind")
+
+
+def test_an_exception_of_the_caller_stops_the_writer_and_writes_nothing(tmp_path):
+    out = tmp_path / "o.csv"
+    with pytest.raises(KeyError):
+        with ChunkWriter(out, ["a_mm"], background=True) as w:
+            for _ in range(50):
+                w.write({"a_mm": np.arange(10_000.0)})
+            raise KeyError("the caller fails")
+    assert not out.exists() and not list(tmp_path.iterdir())
+    assert not threads_named("deltacomp-write-behind")
