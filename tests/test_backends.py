@@ -171,3 +171,40 @@ def test_objects_of_another_registry_are_refused():
     e = dc.ErrorParams(da=0.1)
     t = dc.Tolerances.paper_table2()
     assert pickle.loads(pickle.dumps(e)) == e and pickle.loads(pickle.dumps(t)) == t
+
+
+BLAS_PROBE = r"""
+import sys
+from deltacomp.backends import skip_numba_blas_probe
+skip_numba_blas_probe()
+import numpy as np
+import deltacomp as dc
+robot = dc.DeltaRobot.paper()
+theta = robot.inverse(np.array([[0.0, -500.0, 0.0]] * 3))  # the kernels load (numba starts)
+import numba.np.arraymath as am
+print("scipy.linalg" in sys.modules, am._HAVE_BLAS)
+import scipy.linalg  # anyone may still import SciPy afterwards
+print(float(scipy.linalg.solve(np.eye(2), np.ones(2))[0]), np.allclose(
+    theta, robot.inverse(np.array([0.0, -500.0, 0.0])), rtol=0, atol=0))
+"""
+
+
+@pytest.mark.skipif(not backends.available_backends().count("numba"), reason="numba not here")
+def test_skipping_numbas_blas_probe_keeps_scipy_out_of_the_start_and_importable():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", BLAS_PROBE], capture_output=True, text=True,
+                       env={**__import__("os").environ, "DELTACOMP_NO_NUMBA": "0"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False", "False", "1.0", "True"]
+
+
+def test_skipping_the_probe_does_nothing_once_numba_has_started():
+    import sys
+
+    if "numba.np.arraymath" not in sys.modules:
+        pytest.skip("numba has not started in this process")
+    n = len(sys.meta_path)
+    backends.skip_numba_blas_probe()
+    assert len(sys.meta_path) == n

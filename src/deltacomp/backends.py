@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import contextvars
 import importlib
+import importlib.abc
 import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
@@ -53,11 +55,53 @@ __all__ = [
     "family_kernels",
     "register_family_kernels",
     "FAMILY_POINT",
+    "skip_numba_blas_probe",
 ]
 
 #: Environment variable that, set to anything but "" or "0" before the first kinematic call,
 #: keeps deltacomp on the NumPy reference path even when numba is installed.
 NO_NUMBA_ENV = "DELTACOMP_NO_NUMBA"
+
+
+class _NumbaBlasProbe(importlib.abc.MetaPathFinder):
+    """Refuses SciPy to numba's start-up probe for BLAS, and to nothing else (see
+    :func:`skip_numba_blas_probe`)."""
+
+    _NAMES = ("scipy", "scipy.linalg", "scipy.linalg.cython_blas")
+
+    def find_spec(self, name, path=None, target=None):
+        if name in self._NAMES and name not in sys.modules and _in_numba_blas_probe():
+            sys.meta_path[:] = [f for f in sys.meta_path if f is not self]  # once is enough
+            raise ImportError("deltacomp: numba's BLAS probe skipped (no kernel uses BLAS)")
+        return None
+
+
+def _in_numba_blas_probe() -> bool:
+    f = sys._getframe(2)
+    for _ in range(40):  # numba.np.arraymath's module-level `_HAVE_BLAS = _check_blas()`
+        if f is None:
+            return False
+        if f.f_code.co_name == "_check_blas" and f.f_code.co_filename.endswith("arraymath.py"):
+            return True
+        f = f.f_back
+    return False
+
+
+def skip_numba_blas_probe() -> None:
+    """Spare this process numba's BLAS probe: on its first compile or cache load, numba imports
+    ``scipy.linalg`` only to learn whether ``np.dot`` and ``np.linalg`` can use BLAS in jitted
+    code (measured on the 2-core Xeon VM: about 0.2 s of the 0.3 s its first kernel call takes,
+    in every command on a file above the NumPy threshold). No deltacomp kernel uses BLAS.
+
+    Process-wide, so only for a process deltacomp owns: the command line calls it
+    (:func:`deltacomp.cli.main`); in it numba then compiles ``np.dot`` of 1-D arrays without
+    BLAS and refuses ``np.linalg`` in jitted code. SciPy itself imports as usual afterwards, for
+    anyone. Does nothing if numba has started already.
+    """
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    if not any(isinstance(f, _NumbaBlasProbe) for f in sys.meta_path):
+        sys.meta_path.insert(0, _NumbaBlasProbe())
 
 
 def _load_numba() -> ModuleType:

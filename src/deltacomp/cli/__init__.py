@@ -72,7 +72,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     # --version, a misspelt command and its did-you-mean) gets the full parser
     parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
+    from ..backends import skip_numba_blas_probe
     from ..io import Terminated, sigterm_as_exception
+
+    skip_numba_blas_probe()  # this process is deltacomp's: ~0.2 s off the first kernel call
 
     try:
         # SIGTERM raises Terminated (a KeyboardInterrupt) so that every cleanup of Ctrl-C runs:
