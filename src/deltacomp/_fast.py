@@ -879,17 +879,11 @@ def inverse_point(x, y, z, Q, sign, out):
     return OTHER_MODE_FLAGS if other else packed
 
 
-@njit(**_OPTS)
-def inverse_point_vec(p, Q, sign, out):
-    """:func:`inverse_point` of the point ``p``, a float64 array of shape (3,) of any strides:
-    the same inlined chain code, so the same bits. Taking the array itself saves the
-    ``tolist`` and two float conversions of the caller; its compiled entry point
-    (:func:`inverse_point_entry`) is what ``DeltaRobot.inverse`` calls for one point."""
-    x = p[0]
-    y = p[1]
-    z = p[2]
-    # the commanded angles only (_inv_chain_theta, inlined: a third of the atan2 calls of
-    # _inv_chain_q, whose passive angles nobody reads here); the same theta bits
+@njit(inline="always", **_OPTS)
+def _inverse_point_xyz(x, y, z, Q, sign, out):
+    """:func:`inverse_point` with the commanded angles only (_inv_chain_theta, inlined: a third
+    of the atan2 calls of _inv_chain_q, whose passive angles nobody reads here); the same
+    theta bits. ``out`` may be the array the point came from (x, y, z are read first)."""
     t1, k1, C1, S1 = _inv_chain_theta(x, y, z, Q[0], Q[1], Q[2], Q[3], Q[4], Q[5], Q[6], Q[7],
                                       Q[8], sign)
     o = NPAR
@@ -906,28 +900,44 @@ def inverse_point_vec(p, Q, sign, out):
     return OTHER_MODE_FLAGS if other else packed
 
 
+@njit(**_OPTS)
+def inverse_point_vec(p, Q, sign, out):
+    """:func:`inverse_point` of the point ``p``, a float64 array of shape (3,) of any strides:
+    the same inlined chain code, so the same bits. Taking the array itself saves the
+    ``tolist`` and two float conversions of the caller."""
+    return _inverse_point_xyz(p[0], p[1], p[2], Q, sign, out)
+
+
+@njit(**_OPTS)
+def inverse_point_inplace(Q, sign, pt):
+    """:func:`inverse_point_vec` in place: ``pt (3,)`` holds the point (mm) on entry and the
+    commanded angles (rad) on return. ``DeltaRobot.inverse`` calls its compiled entry point
+    (:func:`inverse_point_entry`) on a copy of the caller's point: one array fewer to unbox
+    than ``inverse_point_vec`` (measured ~35 ns of a ~700 ns call)."""
+    return _inverse_point_xyz(pt[0], pt[1], pt[2], Q, sign, pt)
+
+
 _VEC_SIG = None
 
 
 def inverse_point_entry():
-    """The compiled entry point of :func:`inverse_point_vec` for ``(float64[::any] p (3,),
-    float64[::1] Q (3 * NPAR,), float64 sign, float64[::1] out (3,))``, compiled (or loaded from
-    the cache) on first use.
+    """The compiled entry point of :func:`inverse_point_inplace` for ``(float64[::1] Q (3 *
+    NPAR,), float64 sign, float64[::1] pt (3,))``, compiled (or loaded from the cache) on first
+    use.
 
     Calling it skips numba's type dispatch (measured on the 2-core Xeon VM: 0.38 us against
     0.71 us through the dispatcher, for a kernel whose own work is about 0.18 us). It checks
-    nothing: the caller passes exactly those types (``type(p) is np.ndarray``, ``p.shape ==
-    (3,)``, ``p.dtype`` native float64; the robot's own flat table; a fresh ``np.empty(3)``).
+    nothing: the caller passes exactly those types (the robot's own flat table; a C-contiguous
+    native float64 copy of shape (3,), e.g. ``p.copy()`` of a checked ``p``).
     """
     global _VEC_SIG
     from numba import types
 
     if _VEC_SIG is None:
         f64 = types.float64
-        _VEC_SIG = (types.Array(f64, 1, "A"), types.Array(f64, 1, "C"), f64,
-                    types.Array(f64, 1, "C"))
-        inverse_point_vec.compile(_VEC_SIG)
-    return inverse_point_vec.overloads[_VEC_SIG].entry_point
+        _VEC_SIG = (types.Array(f64, 1, "C"), f64, types.Array(f64, 1, "C"))
+        inverse_point_inplace.compile(_VEC_SIG)
+    return inverse_point_inplace.overloads[_VEC_SIG].entry_point
 
 
 @njit(**_OPTS)

@@ -50,6 +50,15 @@ from .exceptions import ParameterError, RobotFileError
 from .frames import PAPER_FRAME, MachineFrame
 from .parameters import PLUGINS_ENV, REGISTRY
 
+# The one-point inverse's names (see DeltaRobot.inverse): bound once, looked up as globals.
+_NDARRAY = np.ndarray
+_F64 = _kin.F64
+_SHAPE3 = (3,)
+_OUTWARD = "outward"
+_RAISE = "raise"
+_POINT_INVERSE = _kin._backends.POINT_INVERSE  # emptied, never replaced
+_scoped_backend = _kin._backends._scoped.get
+
 __all__ = [
     "MAX_LENGTH_MM",
     "MAX_CHAIN_ANGLE_RAD",
@@ -511,7 +520,7 @@ class DeltaRobot(RobotFileMixin):
         """Full inverse kinematics; see :func:`deltacomp.kinematics.solve_inverse`."""
         return _kin.robot_solve_inverse(self, points, branch)
 
-    def inverse(self, points: ArrayLike, *, branch: str = "outward", unreachable: str = "raise"):
+    def inverse(self, points: ArrayLike, *, branch: str = _OUTWARD, unreachable: str = _RAISE):
         """Commanded driving angles ``theta (..., 3)`` rad that put the tool at ``points`` mm.
 
         ``unreachable='raise'`` (default) raises :class:`~deltacomp.UnreachableError` naming the
@@ -520,16 +529,17 @@ class DeltaRobot(RobotFileMixin):
         reasons per chain: :meth:`solve_inverse`).
         """
         # One point, the defaults, a native float64 array of shape (3,): straight to the compiled
-        # entry point (no type dispatch, no conversion; about 0.6x a hand-written scalar `math`
-        # inverse, benchmarks/bench_single.py). Anything else, or an unreachable point (named
-        # by the general path), takes robot_inverse.
-        if (type(points) is np.ndarray and points.shape == (3,) and points.dtype is _kin.F64
-                and branch == "outward" and unreachable == "raise"):
-            bk = _kin._backends  # the entry of the backend in effect (None: the NumPy path)
-            entry = bk.POINT_INVERSE.get(bk._scoped.get())
+        # entry point (no type dispatch, no conversion). Every name here is a module global
+        # bound once and the keywords are compared by identity (a caller's equal but distinct
+        # string takes the general path, with the same result): 736 -> 656 ns a call, about
+        # 0.5x a hand-written scalar `math` inverse (benchmarks/bench_single.py). Anything else,
+        # or an unreachable point (named by the general path), takes robot_inverse.
+        if (points.__class__ is _NDARRAY and points.dtype is _F64 and points.shape == _SHAPE3
+                and branch is _OUTWARD and unreachable is _RAISE):
+            entry = _POINT_INVERSE.get(_scoped_backend())  # None: the NumPy path
             if entry is not None:
-                out = np.empty((3,))  # a shape tuple: parsed faster than an int
-                if not entry(points, self._kernel_table, -1.0, out):
+                out = points.copy()  # C-contiguous; the kernel replaces the point by the angles
+                if not entry(self._kernel_table, -1.0, out):
                     return out
         return _kin.robot_inverse(self, points, branch, unreachable)
 
