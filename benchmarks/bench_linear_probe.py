@@ -40,7 +40,11 @@ kinematics of this file, not deltacomp's):
        as in Klipper's DeltaCalibration). Klipper fits the arms (9) only with DELTA_ANALYZE distance
        measurements (the "distances" table).
   deltacomp  ``deltacomp.calibration.calibrate`` of a LinearDeltaRobot from the probe rows (the
-       carriage positions at trigger), its default (automatic base set) choice of parameters.
+       carriage positions at trigger), its default (automatic base set) choice of parameters; on
+       rows too few for that base set (Klipper's 7) capped to the rows' equations less
+       ``--capped-dof`` (default deltacomp's, 1), the parameters the rows see best.
+  deltacomp level bed  the same with ``ProbeSetup(level=True)`` (``deltacomp printer --level-bed``):
+       the bed's tilts held at 0, its height fitted, as Klipper assumes.
 
 Error left (true robot driven by the fitted model's inverse): height error = the actual tool's z at
 commanded z = 0 over a grid of the bed disc (pitch b/20); 3-D error = |actual - commanded| over the
@@ -49,7 +53,7 @@ the best XY translation and turn about z (what setting the origin and orientatio
 no probe sees). Medians over the printers; time = the fits' wall time over all printers.
 
     PYTHONPATH=src python benchmarks/bench_linear_probe.py [--printers 50] [--quick] [--seed 0]
-        [--methods rrf,klipper,deltacomp]
+        [--methods rrf,klipper,deltacomp] [--capped-dof 1]
 """
 
 from __future__ import annotations
@@ -435,12 +439,14 @@ def deltacomp_true(pr: Printers, i: int):
         tilt_radial=tuple(t.tilt_radial[i]), tilt_tangential=tuple(t.tilt_tangential[i]))
 
 
-def deltacomp_probe_measurements(s_i: np.ndarray, distances=None):
+def deltacomp_probe_measurements(s_i: np.ndarray, distances=None, level: bool = False):
     """deltacomp Measurements of one printer's probe rows (carriage positions (N, 3) mm) and,
-    optionally, distance rows ``(sA (K, 3), sB (K, 3), d (K,))``."""
+    optionally, distance rows ``(sA (K, 3), sB (K, 3), d (K,))``; ``level``: the bed assumed
+    level (``ProbeSetup(level=True)``)."""
     from deltacomp import calibration as cal
 
-    rows = [cal.measurement_kind("probe").rows(s_i, sigma=np.full(len(s_i), NOISE_MM))]
+    setup = cal.ProbeSetup.of(level=True) if level else None
+    rows = [cal.measurement_kind("probe").rows(s_i, sigma=np.full(len(s_i), NOISE_MM), setup=setup)]
     if distances is not None:
         sa, sb, d = distances
         rows.append(cal.measurement_kind("distance").rows(sa, sb, values=d, sigma=np.full(len(d), CALIPER_MM)))
@@ -460,29 +466,27 @@ def deltacomp_calibrate(start, meas, **options):
     return res, np.array([math.tan(tx), -math.tan(tz)]), h
 
 
-#: What the benchmark fits when deltacomp's default choice is refused (too few rows for its base set).
-#: Probe rows alone: the three tower radii (+ the bed's height and tilts, always fitted: 6 unknowns,
-#: the best of the few explicit choices tried on 7 rows). With distances: the robot parameters of
-#: deltacomp's own choice on the probe rows alone + one rod (``darm_1``: the direction distances
-#: add), else that choice alone.
-PROBE_FALLBACK = {"fit": ["dradius"]}
-
-
-def deltacomp_fits(starts, rows_s: np.ndarray, distances=None, base_names=None) -> dict:
+def deltacomp_fits(starts, rows_s: np.ndarray, distances=None, base_names=None, *, level: bool = False,
+                   capped_dof: int | None = None) -> dict:
     """deltacomp's fit of every printer from its probe rows (B, N, 3) (and distance rows): its
-    default choice of parameters, or the fallbacks above where that is refused (``base_names``:
-    per printer, the robot parameters of its probe-only fit). Returns the command function, the
-    bed slopes (B, 2), the seconds, the printers that needed a fallback (and which), the first
-    refusal, printer 0's fitted names and every printer's fitted robot names."""
+    default choice of parameters (capped on too few rows: ``capped_dof``, None for deltacomp's
+    default), or with distances, where that is refused, the fallbacks below (``base_names``: per
+    printer, the robot parameters of its probe-only fit: that choice + one rod, ``darm_1``, the
+    direction distances add, else that choice alone); ``level``: the bed assumed level. Returns
+    the command function, the bed slopes (B, 2), the seconds, the printers that needed a fallback
+    (and which), the first refusal, printer 0's fitted names and capped note, and every
+    printer's fitted robot names."""
     from deltacomp.exceptions import DeltaCompError
 
     fitted, heights, slopes, fallback, names_all = [], [], [], {}, []
-    refusal = names = None
+    refusal = names = capped = None
+    extra = {} if capped_dof is None else {"capped_dof": capped_dof}
     t0 = time.perf_counter()
     for i, start in enumerate(starts):
-        meas = deltacomp_probe_measurements(rows_s[i], None if distances is None else tuple(x[i] for x in distances))
+        meas = deltacomp_probe_measurements(rows_s[i], None if distances is None else tuple(x[i] for x in distances),
+                                            level)
         if distances is None:
-            tries = [("default", {}), ("fit=dradius", PROBE_FALLBACK)]
+            tries = [("default", extra)]
         else:
             tries = [("default", {}), ("probe-only choice + darm_1", {"fit": list(base_names[i]) + ["darm_1"]}),
                      ("probe-only choice", {"fit": list(base_names[i])})]
@@ -497,13 +501,14 @@ def deltacomp_fits(starts, rows_s: np.ndarray, distances=None, base_names=None) 
         if label != "default":
             fallback[label] = fallback.get(label, 0) + 1
         names = names or ", ".join(res.fitted)
+        capped = res.capped_note if capped is None else capped
         names_all.append([nm for nm in res.fitted if not nm.startswith("surface_")])
         fitted.append(res.robot)
         heights.append(h)
         slopes.append(slope)
     return {"command": deltacomp_command(fitted, heights), "slope": np.array(slopes),
             "seconds": time.perf_counter() - t0, "fallback": fallback, "refusal": refusal, "names": names,
-            "names_all": names_all}
+            "names_all": names_all, "capped": capped}
 
 
 def deltacomp_label(name: str, out: dict, n: int) -> str:
@@ -630,6 +635,9 @@ def main(argv=None) -> int:
                     help=f"the probe's gaussian trigger-height error, mm (default {NOISE_MM}; 0: the models' own floor)")
     ap.add_argument("--methods", default="rrf,klipper,deltacomp",
                     help="comma-separated subset of rrf, klipper, deltacomp (default all)")
+    ap.add_argument("--capped-dof", type=int, default=None,
+                    help="deltacomp on rows too few for its automatic choice: the degrees of freedom the "
+                    "capped choice leaves (default: deltacomp's own, calibration.fit.CAPPED_DOF)")
     args = ap.parse_args(argv)
     n = 8 if args.quick else args.printers
     methods = {m.strip() for m in args.methods.split(",") if m.strip()}
@@ -661,13 +669,14 @@ def main(argv=None) -> int:
         try:
             starts = deltacomp_robots(pr)
             for pat, srows in rows.items():
-                out = deltacomp_fits(starts, srows)
-                probe_names[pat] = out["names_all"]
-                results[(deltacomp_label("deltacomp", out, n), pat)] = (out["command"], out["slope"], out["seconds"])
-                notes.append(f"deltacomp on {pat}: printer 0 fitted {out['names']}")
-                if out["refusal"]:
-                    notes.append(f"deltacomp on {pat}: default refused on {sum(out['fallback'].values())} printer(s), e.g. "
-                                 + out["refusal"].splitlines()[0])
+                for level in (False, True):
+                    out = deltacomp_fits(starts, srows, level=level, capped_dof=args.capped_dof)
+                    name = "deltacomp level bed" if level else "deltacomp"
+                    if not level:
+                        probe_names[pat] = out["names_all"]
+                    results[(name, pat)] = (out["command"], out["slope"], out["seconds"])
+                    notes.append(f"{name} on {pat}: printer 0 fitted {out['names']}"
+                                 + (f" ({out['capped']})" if out["capped"] else ""))
         except Exception as exc:  # noqa: BLE001 - the firmware half runs regardless; say exactly what failed
             notes.append(f"deltacomp: FAILED: {type(exc).__name__}: {exc}")
 

@@ -97,3 +97,25 @@ def test_truth_agrees_with_deltacomps_linear_robot(bench):
         rob = bench.deltacomp_true(pr, i)
         np.testing.assert_allclose(np.asarray(rob.inverse(rob.to_paper(vol[i]))), s[i], atol=1e-9)
         np.testing.assert_allclose(rob.to_machine(rob.forward(s[i])), vol[i], atol=1e-9)
+
+
+def test_deltacomp_half_fits_klippers_7_points_without_a_fallback(bench, capsys):
+    """Klipper's 7 points: deltacomp's default (capped for want of rows) and its level-bed option,
+    no fallback; the level bed fits what Klipper fits, so it leaves Klipper's height error (per
+    printer, measured equal to 1e-4 mm on the 50 of the benchmark)."""
+    pytest.importorskip("deltacomp")
+    pr = bench.sample_printers(2, np.random.default_rng(5))
+    s, _ = bench.simulate_probe(pr, bench.klipper_points(pr.bed_radius), bench.NOISE_MM, np.random.default_rng(6))
+    model, slope, _ = bench.klipper_calibrate(pr.nominal, s, 6)
+    klipper = bench.errors_left(bench.towers_command(model), slope, pr.true, pr.bed_radius)["h_rms"]
+    starts = bench.deltacomp_robots(pr)
+    level = bench.deltacomp_fits(starts, s, level=True)
+    free = bench.deltacomp_fits(starts, s)
+    assert not level["fallback"] and not free["fallback"]
+    assert all(len(n) == 5 for n in level["names_all"])  # + the bed height: Klipper's 6
+    h = bench.errors_left(level["command"], level["slope"], pr.true, pr.bed_radius)["h_rms"]
+    np.testing.assert_allclose(h, klipper, rtol=0.1)
+    assert bench.main(["--printers", "2", "--methods", "deltacomp"]) == 0
+    out = capsys.readouterr().out
+    assert "| deltacomp | Klipper 7 |" in out and "| deltacomp level bed | Klipper 7 |" in out
+    assert "refused" not in out

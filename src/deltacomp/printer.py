@@ -800,6 +800,9 @@ class PrinterJobResult:
         is commanded to ``z = 0`` over the probed disc, mm (rounding level: checked below 1e-6).
     kinematics_source : str
         Where the current kinematics came from, in words (the report's first line).
+    level_bed : bool
+        The fit assumed a level bed (``level_bed=True``: its tilts held at 0, only its height
+        fitted).
     """
 
     readings: ProbeReadings
@@ -820,6 +823,7 @@ class PrinterJobResult:
     notes: tuple[str, ...] = field(default_factory=tuple)
     bed_frame_check_mm: float = 0.0
     kinematics_source: str = ""
+    level_bed: bool = False
 
     # ----------------------------------------------------------------- report
     def identifiability_lines(self) -> list[str]:
@@ -829,6 +833,7 @@ class PrinterJobResult:
         idf = cal.identifiability
         robot_names = list(self.controller.family.parameters.vector_names())
         fitted_robot = [n for n in cal.fitted if n in robot_names]
+        capped = set(cal.capped)
         lines = [
             f"{len(self.readings)} probe points (r <= {self.probe_radius_mm:.1f} mm) identify "
             f"{idf.rank} of {len(idf.names)} parameters ({len(robot_names)} of the printer, "
@@ -846,10 +851,14 @@ class PrinterJobResult:
                 parts.append(f"{n}{star} {p.estimate:+.3g} +- {p.std_error:.2g} {p.unit}")
         if parts:
             lines.append("  " + "; ".join(parts))
+        if cal.capped_note:  # too few triggers for every parameter the points could identify
+            lines.append(cal.capped_note + ("" if self.level_bed else
+                         " (a bed trammed level: --level-bed gives its two tilts to the printer, "
+                         "as Klipper's DELTA_CALIBRATE assumes)"))
         # not seen at all (rounding level, the exact rank's bound): the exact dependencies (the
         # short ones written out) and the nozzle motions the readings do not change; what is
         # seen faintly is "kept" or "nearly invisible" below
-        exact = [d for d in idf.dependencies if d.exact]
+        exact = [d for d in idf.dependencies if d.exact and d.fixed not in capped]
         short = [d for d in exact if len(d.coefficients) <= 4]
         if exact or idf.invisible:
             text = "cannot identify at all (the readings do not change): " + "; ".join(d.direction for d in short)
@@ -859,7 +868,7 @@ class PrinterJobResult:
             if idf.invisible:
                 text += "; nozzle motions: " + _motions_text(idf.invisible)
             lines.append(text)
-        kept = [n for n in robot_names if n not in cal.fitted]
+        kept = [n for n in robot_names if n not in cal.fitted and n not in capped]
         if kept:
             lines.append(f"kept at the current configuration's values (not seen, or too faintly): "
                          f"{', '.join(kept)}")
@@ -907,8 +916,10 @@ class PrinterJobResult:
             f"({self.readings.format} format), firmware {self.firmware}; current kinematics"
             f"{source}: {kinematics_words(self.controller)}",
             fit,
-            f"bed: {self.bed.height_mm:+.3f} mm at the centre, tilt {self.bed.tilt_deg:.3f} deg "
-            f"(slope x {self.bed.slope_x * 100:+.3f} %, y {self.bed.slope_y * 100:+.3f} %)",
+            (f"bed: {self.bed.height_mm:+.3f} mm at the centre, assumed level (--level-bed: its tilts "
+             "held at 0, not fitted)" if self.level_bed else
+             f"bed: {self.bed.height_mm:+.3f} mm at the centre, tilt {self.bed.tilt_deg:.3f} deg "
+             f"(slope x {self.bed.slope_x * 100:+.3f} %, y {self.bed.slope_y * 100:+.3f} %)"),
             f"height error over the bed (r <= {self.heights.radius_mm:.0f} mm, nozzle at commanded z = 0): "
             f"before RMS {b['rms_mm']:.3f} mm, range {b['range_mm']:.3f} mm; after RMS {a['rms_mm']:.3f} mm, "
             f"range {a['range_mm']:.3f} mm (fitted robot; without the firmware fit {self.direct_after_rms_mm:.3f} mm)",
@@ -948,7 +959,7 @@ class PrinterJobResult:
             "probe": {"source": self.readings.source, "format": self.readings.format,
                       "n_triggers": len(self.readings), "trigger_height_mm": self.readings.trigger_height_mm,
                       "probe_xy_mm": list(self.readings.probe_xy_mm), "radius_mm": self.probe_radius_mm},
-            "bed": self.bed.to_dict(),
+            "bed": self.bed.to_dict() | {"assumed_level": self.level_bed},
             "height_error": self.heights.stats() | {"direct_after_rms_mm": self.direct_after_rms_mm,
                                                     "radius_mm": self.heights.radius_mm},
             "volume_error": self.volume_error,
@@ -1040,17 +1051,24 @@ def suspect_trigger(residual_mm: ArrayLike) -> tuple[int, float, float] | None:
 
 def run_printer_job(readings: ProbeReadings, controller, firmware: str, *, loss: str = "linear",
                     rtol: float | None = None, kinematics_source: str = "",
-                    current_config: str | None = None) -> PrinterJobResult:
+                    current_config: str | None = None, level_bed: bool = False) -> PrinterJobResult:
     """The printer job on probe ``readings`` of a printer whose firmware ``firmware`` runs the
     kinematics ``controller`` (a :class:`~deltacomp.linear.LinearDeltaRobot`, printer frame;
     ``kinematics_source``: where they came from, in words, for the report's first line;
     ``current_config``: the firmware's current configuration text, whose settings outside the
-    kinematics the new one keeps, e.g. RepRapFirmware's printable radius ``M665 B``).
+    kinematics the new one keeps, e.g. RepRapFirmware's printable radius ``M665 B``;
+    ``level_bed``: assume the bed is level (:attr:`~deltacomp.calibration.ProbeSetup.level`: its
+    tilts held at 0, only its height fitted, as Klipper's ``DELTA_CALIBRATE`` assumes), which
+    leaves two more of few triggers to the printer's parameters).
+
+    With fewer triggers than the parameters the points could identify (Klipper's 7
+    ``DELTA_CALIBRATE`` points), the fit keeps those the triggers see best and says which it left
+    out (:attr:`~deltacomp.calibration.CalibrationResult.capped`).
 
     Raises a :class:`~deltacomp.exceptions.DeltaCompError` (one line) for a trigger the
     controller cannot reach (naming its line), too few triggers, or a fit that fails."""
     from .calibration import Measurements, calibrate
-    from .calibration.kinds import PROBE
+    from .calibration.kinds import PROBE, ProbeSetup
     from .firmware import unrepresentable
     from .firmware.linear import firmware_geometry, get_linear_firmware, robot_from_geometry
 
@@ -1074,7 +1092,7 @@ def run_printer_job(readings: ProbeReadings, controller, firmware: str, *, loss:
     if not radius > 1.0:
         raise InputFileError(f"{readings.source}: every trigger is within 1 mm of the bed centre; probe "
                              "points spread over the bed are needed")
-    rows = PROBE.rows(carriages, labels=readings.labels())
+    rows = PROBE.rows(carriages, labels=readings.labels(), setup=ProbeSetup.of(level=True) if level_bed else None)
     kw = {} if rtol is None else {"rtol": rtol}
     try:
         cal = calibrate(start, Measurements(rows=[rows]), loss=loss, **kw)
@@ -1128,7 +1146,7 @@ def run_printer_job(readings: ProbeReadings, controller, firmware: str, *, loss:
                             bed=bed, model=model, config_text=text, unrepresentable=lost, heights=heights,
                             direct_after_rms_mm=direct_rms, volume_error=volume,
                             residual_before_mm=res_before, residual_after_mm=res_after,
-                            probe_radius_mm=radius, kinematics_source=kinematics_source)
+                            probe_radius_mm=radius, kinematics_source=kinematics_source, level_bed=bool(level_bed))
 
 
 # --------------------------------------------------------------------------- figure

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,10 +17,11 @@ from ..geometry import DeltaRobot
 from ..kinematics import FORWARD_REASONS, pose_conditioning, solve_forward, solve_inverse
 from ._family import characteristic_length, conditioning, is_rotary, without_limits
 from .frame import _kabsch
-from .identify import Identifiability, _analyse, _keep_weights, _blind_directions, _what, identifiability
+from .identify import (Identifiability, _analyse, _blind_directions, _held, _keep_weights, _pivoted_order,
+                       _trimmed_base, _what)
 from .kinds import MEASUREMENT_KINDS
 from .measurements import MeasurementError, Measurements, _and, _raise_block, _raise_rows
-from .model import _make_model, _Model, _start_vector, parameter_candidates, parameter_unit, resolve_names
+from .model import _make_model, _Model, _start_vector, resolve_names
 from .poses import random_poses
 from .results import CalibrationResult, Outlier, ParameterEstimate, ResidualStats
 
@@ -167,9 +168,11 @@ def _parse_bounds(bounds: Mapping[str, tuple[float, float]] | None, fitted: list
     return lo, hi
 
 
-def _structural_rank(robot: DeltaRobot, meas: Measurements, frame: bool, cand: list[str], rtol: float) -> int:
-    """Rank of the identification problem for 40 generic rows of each kind in ``meas`` (the
-    number of parameters the measurements could identify with enough rows)."""
+def _structural(robot: DeltaRobot, meas: Measurements, frame: bool, cand: list[str],
+                rtol: float) -> tuple[int, list[str]]:
+    """The identification problem for 40 generic rows of each kind in ``meas``: its rank (the
+    number of parameters the measurements could identify with enough rows) and the automatic
+    base set (trimmed as :func:`_base_parameters` trims it) over ``cand``."""
     rng = np.random.default_rng(12345)
     n_poses = max([2] + [k.n_poses for k in meas.kinds])
     th = random_poses(robot.nominal(), 40 * n_poses, rng)
@@ -177,10 +180,28 @@ def _structural_rank(robot: DeltaRobot, meas: Measurements, frame: bool, cand: l
     for kind in meas.kinds:
         poses = [th[40 * j : 40 * (j + 1)] for j in range(kind.n_poses)]
         generic.append(kind.generic_rows(robot, meas.of(kind), poses))
-    robot_names = parameter_candidates(True, family=robot)
-    idf = identifiability(robot, Measurements(rows=generic), [n for n in cand if n in robot_names],
-                          frame=frame, rtol=rtol)
-    return idf.rank
+    gmeas = Measurements(rows=generic)
+    model = _make_model(robot, gmeas, frame)
+    full = _start_vector(robot, model, gmeas)
+    gnames = model.full_names()
+    names = [n for n in cand if n in gnames]
+    idx = [gnames.index(n) for n in names]
+    idf = _analyse(model.jacobian(full)[:, idx], model.position_effect(full)[idx], names, rtol,
+                   _what(gmeas), _keep_weights(robot, names), trim=True)
+    sv = idf.singular_values
+    rank = int(np.sum(sv > rtol * sv[0])) if sv.size and sv[0] > 0 else 0
+    return rank, idf.base
+
+
+def _capped_note(meas: Measurements, fitted: Sequence[str], capped: Sequence[str]) -> str:
+    """``'7 rows: fitted 6 of 8 identifiable parameters; not fitted for want of rows: dangle_1,
+    dangle_2'`` (the equations too when a row has more than one), or '' when nothing is capped."""
+    if not capped:
+        return ""
+    n = sum(len(b) for b in meas.rows)
+    eq = f" ({meas.n_equations} equations)" if meas.n_equations != n else ""
+    return (f"{n} rows{eq}: fitted {len(fitted)} of {len(fitted) + len(capped)} identifiable parameters; "
+            f"not fitted for want of rows: {', '.join(capped)}")
 
 
 def _need_message(p: int, meas: Measurements) -> str:
@@ -240,31 +261,66 @@ class _LeastSquares:
 
 
 
+#: The degrees of freedom (equations - parameters) a capped automatic choice leaves by default:
+#: one, the least that leaves a residual to estimate the noise and the standard errors from (and
+#: what Klipper's DELTA_CALIBRATE leaves: 6 factors from 7 points). More costs parameters the rows
+#: do see: on Klipper's 7 points of 50 simulated printers (benchmarks/bench_linear_probe.py
+#: --capped-dof 1, 2, 3; docs/calibration.md) the median height error left was 0.0210, 0.0341 and
+#: 0.0574 mm with the bed's tilts fitted, 0.0112, 0.0278 and 0.1431 mm with a level bed.
+CAPPED_DOF: int = 1
+
+
+def _capped_choice(Js: NDArray[np.float64], cand: list[str], reference: list[str], nuisance: list[str],
+                   keep: NDArray[np.float64], count: int, floor: float) -> list[str]:
+    """At most ``count`` of the ``reference`` parameters (the automatic base set) that the rows
+    (the scaled Jacobian ``Js`` over ``cand``) see best: the kinds' own parameters of the
+    reference first (a probe's bed plane: without it the robot's parameters would absorb the
+    bed), then the most visible robot parameters beyond those chosen before them (a pivoted
+    Gram-Schmidt, :func:`_pivoted_order`, with the family's preference ``keep``), then trimmed
+    as the default base is (no direction of the choice at or below ``floor``). In ``cand``'s
+    order."""
+    ref = [cand.index(n) for n in reference if n in cand]
+    first = [k for k, i in enumerate(ref) if cand[i] in nuisance]
+    order = _pivoted_order(Js[:, ref], keep[ref], count, first=first, floor=floor)
+    chosen = [ref[k] for k in order]
+    fixed = _trimmed_base(Js, [i for i in range(len(cand)) if i not in chosen], keep, floor)
+    return [n for i, n in enumerate(cand) if i not in fixed]
+
+
 def _base_parameters(robot: DeltaRobot, meas: Measurements, model: _Model, full0: NDArray[np.float64],
-                     fit: str | Iterable[str] | None, frame: bool,
-                     rtol: float) -> tuple[list[str], list[int], Identifiability]:
-    """The candidate parameters, their indices in the full vector and their identifiability at the
-    start (whose base set is what :func:`calibrate` fits). Raises when the rows are too few for the
-    parameters, when an explicit ``fit`` is rank-deficient (naming the combination), or when
-    nothing is identifiable."""
+                     fit: str | Iterable[str] | None, frame: bool, rtol: float,
+                     capped_dof: int = CAPPED_DOF) -> tuple[list[str], list[int], Identifiability, tuple[str, ...]]:
+    """The candidate parameters, their indices in the full vector, their identifiability at the
+    start (whose base set is what :func:`calibrate` fits) and the parameters of the automatic
+    base set not fitted for want of rows (empty unless capped). Raises when the rows are too few
+    for an explicit ``fit``, when an explicit ``fit`` is rank-deficient (naming the
+    combination), or when nothing is identifiable.
+
+    The automatic choice (no ``fit``) on too few rows for its base set is capped instead of
+    refused: the base set the rows would identify with enough of them (40 generic rows of each
+    kind), cut to the ``equations - capped_dof`` parameters these rows see best
+    (:func:`_capped_choice`)."""
     all_names = model.full_names()
+    held = _held(meas)  # held at their start values (a level bed's tilts): never candidates
+    own = [n for n in model.nuisance_names() if n not in held]
     explicit = resolve_names(fit, frame=frame, family=robot)
     if explicit is not None:
-        explicit = explicit + model.nuisance_names()  # a kind's own parameters are always fitted
-    cand = explicit or all_names
+        explicit = explicit + own  # a kind's own parameters are always fitted
+    cand = explicit or [n for n in all_names if n not in held]
     cidx = [all_names.index(n) for n in cand]
     if explicit is not None and len(explicit) >= meas.n_equations:
         raise MeasurementError(_need_message(len(explicit), meas))
+    short, reference = False, []
     if explicit is None and meas.n_equations <= len(cand):
-        # the data may limit the rank: say what the parameters need, from generic poses
-        p_struct = _structural_rank(robot, meas, frame, cand, rtol)
-        if meas.n_equations <= p_struct:
-            raise MeasurementError(_need_message(p_struct, meas))
+        # the data may limit the rank: what the parameters need, from generic poses
+        p_struct, reference = _structural(robot, meas, frame, cand, rtol)
+        short = meas.n_equations <= p_struct
     Jw0 = model.jacobian(full0)
+    scale0 = model.position_effect(full0)[cidx]
+    keep = _keep_weights(robot, cand)
     # the default base is trimmed to directions above the tolerance (a direction fitted below
     # it is noise: benchmarks/probe_fit_rtol.py); an explicit list is checked as it is given
-    idf0 = _analyse(Jw0[:, cidx], model.position_effect(full0)[cidx], cand, rtol, _what(meas),
-                    _keep_weights(robot, cand), trim=explicit is None)
+    idf0 = _analyse(Jw0[:, cidx], scale0, cand, rtol, _what(meas), keep, trim=explicit is None)
     if explicit is not None and not idf0.full_rank:
         deps = "; ".join(f"{d.direction} ({d.acts_as})" for d in idf0.dependencies)
         raise ParameterError(
@@ -274,9 +330,36 @@ def _base_parameters(robot: DeltaRobot, meas: Measurements, model: _Model, full0
         )
     if not idf0.base:
         raise ParameterError(f"no parameter can be identified from {_what(meas)}")
+    if explicit is None and (short or len(idf0.base) >= meas.n_equations):
+        reference = reference if short else idf0.base
+        needed = [n for n in reference if n in own]
+        fewest = ", ".join(needed + ["one of the robot's parameters"])
+        count = min(len(reference), meas.n_equations - capped_dof)
+        if sum(len(b) for b in meas.rows) < 2:
+            # one row (a position's 3 equations) is a single measurement: a fit through it has
+            # no other row to check it against, so it is refused as before
+            raise MeasurementError(_need_message(len(reference), meas))
+        if count < len(needed) + 1:
+            raise MeasurementError(
+                f"{meas.n_equations} equations fit at most {max(count, 0)} parameters (leaving "
+                f"{capped_dof} degree(s) of freedom), fewer than the {len(needed) + 1} the automatic "
+                f"choice fits at least ({fewest}): "
+                + _need_message(len(reference), meas))
+        safe = np.where(scale0 > 0, scale0, 1.0)
+        Js = Jw0[:, cidx] / safe
+        smax = np.linalg.svd(Js, compute_uv=False)[0] if Js.size else 0.0
+        w = keep if keep is not None else np.array([8.0 if n in own else 1.0 for n in cand])
+        chosen = _capped_choice(Js, cand, reference, own, w, count, rtol * smax)
+        if not set(needed) <= set(chosen) or not set(chosen) - set(own):
+            raise MeasurementError(
+                f"{_what(meas)} see too little for the fewest parameters the automatic choice fits "
+                f"({fewest}): " + _need_message(len(reference), meas))
+        idf0 = _analyse(Jw0[:, cidx], scale0, cand, rtol, _what(meas), keep,
+                        fixed=[n for n in cand if n not in chosen])
+        return cand, cidx, idf0, tuple(n for n in reference if n not in chosen)
     if len(idf0.base) >= meas.n_equations:
         raise MeasurementError(_need_message(len(idf0.base), meas))
-    return cand, cidx, idf0
+    return cand, cidx, idf0, ()
 
 
 def _robust_passes(ls: _LeastSquares, x: NDArray, loss: str, f_scale: float | None,
@@ -335,11 +418,19 @@ def _covariance(J: NDArray[np.float64], effect: NDArray[np.float64], s2: float,
     return cov, np.sqrt(np.abs(np.diag(cov)))
 
 
+#: The status of a parameter of the automatic base set left out for want of rows, and of a
+#: kind's own parameter it holds (a level surface's tilts).
+CAPPED_STATUS = "fixed: not fitted for want of rows"
+HELD_STATUS = "fixed: held at its start value (a level surface)"
+
+
 def _parameter_estimates(model: _Model, all_names: list[str], fitted: list[str], idf0: Identifiability,
                          full: NDArray, full0: NDArray, x: NDArray, lo: NDArray, hi: NDArray,
-                         se: NDArray) -> list[ParameterEstimate]:
+                         se: NDArray, capped: Sequence[str] = (),
+                         held: Sequence[str] = ()) -> list[ParameterEstimate]:
     """One :class:`ParameterEstimate` per candidate parameter: fitted (standard error, what it
-    estimates, whether it lies on a bound), fixed as not identifiable, or fixed as not selected."""
+    estimates, whether it lies on a bound), fixed for want of rows (``capped``), held by its
+    kind (``held``), fixed as not identifiable, or fixed as not selected."""
     fixed_reason = {d.fixed: d for d in idf0.dependencies}
     est_text = idf0.estimates
     params = []
@@ -351,6 +442,9 @@ def _parameter_estimates(model: _Model, all_names: list[str], fitted: list[str],
             at_b = bool(np.isclose(x[j], lo[j]) or np.isclose(x[j], hi[j]))
             params.append(ParameterEstimate(n, parameter_unit(n), float(full[k]), float(full0[k]), float(se[j]),
                                             "fitted", est_text.get(n, n), at_b))
+        elif n in capped or n in held:
+            params.append(ParameterEstimate(n, parameter_unit(n), float(full[k]), float(full0[k]), math.nan,
+                                            CAPPED_STATUS if n in capped else HELD_STATUS, n))
         elif n in fixed_reason:
             d = fixed_reason[n]
             params.append(ParameterEstimate(n, parameter_unit(n), float(full[k]), float(full0[k]), math.nan,
@@ -395,6 +489,7 @@ def calibrate(
     refit_inliers: bool = True,
     max_deviation_mm: float | None = None,
     max_nfev: int = 200,
+    capped_dof: int = CAPPED_DOF,
 ) -> CalibrationResult:
     """Identify ``robot``'s error parameters from ``measurements``.
 
@@ -407,8 +502,12 @@ def calibrate(
         Position and/or distance rows.
     fit : str or list of str, optional
         Parameters to fit (:func:`resolve_names`). Default: the automatic base set of all
-        candidates. An explicit list that the measurements cannot separate raises
-        :class:`~deltacomp.ParameterError` naming the combination.
+        candidates; on rows too few for it, the ``equations - capped_dof`` of its members the
+        rows see best (the kinds' own parameters first, then by visibility: a pivoted
+        Gram-Schmidt of the column-scaled Jacobian), the others reported in
+        :attr:`CalibrationResult.capped`. An explicit list that the measurements cannot
+        separate raises :class:`~deltacomp.ParameterError` naming the combination; one with as
+        many parameters as equations (or more) raises :class:`MeasurementError`.
     frame : bool
         Also fit the rigid transform from the robot to the instrument frame (6 parameters).
     bounds : dict of name to (lo, hi), optional
@@ -439,6 +538,9 @@ def calibrate(
         (default a quarter of the driving-arm length).
     max_nfev : int
         Residual evaluations per least-squares pass.
+    capped_dof : int
+        The degrees of freedom (equations - fitted parameters) a capped automatic choice
+        leaves, at least 1 (default :data:`CAPPED_DOF`).
 
     Returns
     -------
@@ -460,6 +562,8 @@ def calibrate(
         raise ParameterError("outlier_probability: expected a probability strictly between 0 and 1 "
                              f"(e.g. 1e-4), got {outlier_probability!r}")
     outlier_probability = float(outlier_probability)
+    if isinstance(capped_dof, bool) or not isinstance(capped_dof, (int, np.integer)) or capped_dof < 1:
+        raise ParameterError(f"capped_dof: expected a whole number >= 1, got {capped_dof!r}")
     if measurements.n_equations == 0:
         raise MeasurementError("no measurement rows")
     if rtol is None:
@@ -473,7 +577,8 @@ def calibrate(
     model = _make_model(robot, measurements, frame)
     full0 = _start_vector(robot, model, measurements)
     all_names = model.full_names()
-    cand, cidx, idf0 = _base_parameters(robot, measurements, model, full0, fit, frame, rtol)
+    cand, cidx, idf0, capped = _base_parameters(robot, measurements, model, full0, fit, frame, rtol,
+                                                int(capped_dof))
     fitted = idf0.base
     fidx = np.array([all_names.index(n) for n in fitted])
     lo, hi = _parse_bounds(bounds, fitted, robot)
@@ -522,7 +627,8 @@ def calibrate(
         robot=model.robot_with(full),
         start=robot,
         frame=model.frame(full),
-        parameters=_parameter_estimates(model, all_names, fitted, idf0, full, full0, x, lo, hi, se),
+        parameters=_parameter_estimates(model, all_names, fitted, idf0, full, full0, x, lo, hi, se, capped,
+                                        _held(measurements)),
         fitted=list(fitted),
         covariance=cov,
         identifiability=idf,
@@ -538,4 +644,6 @@ def calibrate(
         converged=bool(converged),
         message="; ".join(dict.fromkeys(messages)),
         nfev=ls.nfev,
+        capped=capped,
+        capped_note=_capped_note(measurements, fitted, capped),
     )

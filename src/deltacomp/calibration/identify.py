@@ -282,26 +282,44 @@ def _keep_weights(family, names: Sequence[str]) -> NDArray[np.float64] | None:
     return np.array(out)
 
 
-def _pivoted_base(V: NDArray[np.float64], keep: NDArray[np.float64], guard: float = 0.1) -> list[int]:
-    """The columns of ``V (rank, p)`` (an orthonormal basis of the scaled row space) to fix: a
-    column-pivoted Gram-Schmidt choosing ``rank`` base columns, each step the column of the
-    highest ``keep`` among those whose remaining norm is at least ``guard`` times the largest
-    (so a strict preference never buys an ill-conditioned base), ties to the larger norm."""
-    rank, p = V.shape
-    R = V.copy()
+def _pivoted_order(A: NDArray[np.float64], keep: NDArray[np.float64], count: int, guard: float = 0.1,
+                   first: Sequence[int] = (), floor: float = 0.0) -> list[int]:
+    """Up to ``count`` columns of ``A (m, p)`` in the order a column-pivoted Gram-Schmidt
+    chooses them: ``first`` (forced, in order), then each step the column of the highest
+    ``keep`` among those whose remaining norm (after removing the chosen columns' span) is at
+    least ``guard`` times the largest, ties to the larger norm; it stops when no remaining norm
+    is above ``floor``. On a column-scaled Jacobian the remaining norm is how much a parameter
+    is seen beyond the parameters chosen before it: the most visible first."""
+    R = A.copy()
     chosen: list[int] = []
-    for _ in range(rank):
+    pending = list(first)
+    while len(chosen) < count:
         norms = np.linalg.norm(R, axis=0)
         norms[chosen] = 0.0
-        top = norms.max()
-        if not top > 0:
-            break
-        eligible = np.flatnonzero(norms >= guard * top)
-        j = int(eligible[np.lexsort((-norms[eligible], -keep[eligible]))[0]])
+        if pending:
+            j = pending.pop(0)
+            if not norms[j] > floor:  # a forced column the chosen ones already explain
+                continue
+        else:
+            top = norms.max()
+            if not top > floor:
+                break
+            eligible = np.flatnonzero(norms >= guard * top)
+            j = int(eligible[np.lexsort((-norms[eligible], -keep[eligible]))[0]])
         chosen.append(j)
         q = R[:, j] / norms[j]
         R = R - np.outer(q, q @ R)
-    return [i for i in range(p) if i not in chosen]
+    return chosen
+
+
+def _pivoted_base(V: NDArray[np.float64], keep: NDArray[np.float64], guard: float = 0.1) -> list[int]:
+    """The columns of ``V (rank, p)`` (an orthonormal basis of the scaled row space) to fix: a
+    column-pivoted Gram-Schmidt choosing ``rank`` base columns (:func:`_pivoted_order`), each
+    step the column of the highest ``keep`` among those whose remaining norm is at least
+    ``guard`` times the largest (so a strict preference never buys an ill-conditioned base),
+    ties to the larger norm."""
+    chosen = _pivoted_order(V, keep, V.shape[0], guard)
+    return [i for i in range(V.shape[1]) if i not in chosen]
 
 
 def _trimmed_base(Js: NDArray[np.float64], fixed_idx: list[int], keep: NDArray[np.float64],
@@ -420,6 +438,16 @@ def _analyse(Jw: NDArray[np.float64], scale: NDArray[np.float64], names: list[st
     )
 
 
+def _held(meas: Measurements) -> list[str]:
+    """The kinds' own parameters held at their start values, not candidates of any fit: a
+    level surface's tilts (:attr:`~deltacomp.calibration.ProbeSetup.level`), as each kind's
+    :meth:`~deltacomp.calibration.kinds.MeasurementKind.held_nuisance` names them."""
+    out: list[str] = []
+    for b in meas.rows:
+        out += list(b.kind.held_nuisance(b))
+    return out
+
+
 def _what(meas: Measurements) -> str:
     """``'the measured positions and distances'``: the kinds of the rows."""
     return "the measured " + _and([k.plural for k in meas.kinds]) if meas.rows else "the measurements"
@@ -464,8 +492,9 @@ def identifiability(
     fam = model.family
     cand0 = resolve_names(names, frame=frame, family=fam) or parameter_candidates(frame, family=fam)
     # a kind's own parameters (a probe's surfaces) are always candidates: they are part of the
-    # measurement model, not a choice of what to calibrate
-    cand = list(cand0) + model.nuisance_names()
+    # measurement model, not a choice of what to calibrate (but for those it holds: a level bed)
+    held = _held(measurements)
+    cand = list(cand0) + [n for n in model.nuisance_names() if n not in held]
     idx = [model.full_names().index(n) for n in cand]
     Jw = model.jacobian(full)[:, idx]
     scale = model.position_effect(full)[idx]
@@ -495,7 +524,9 @@ def _blind_directions(model, full: NDArray[np.float64], names: Sequence[str],
     if not ridx or not len(J):
         return ()
     Jr = J[:, ridx]
-    others = [i for i, n in enumerate(all_names) if i not in ridx and n not in robot_set]
+    held = set(_held(model.meas))  # held at their start (a level bed's tilts): they absorb nothing
+    others = [i for i, n in enumerate(all_names)
+              if i not in ridx and n not in robot_set and n not in held]
     if others:
         # what the frame's and the kinds' own parameters can absorb is invisible too
         Jn = J[:, others]

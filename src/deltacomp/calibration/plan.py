@@ -15,7 +15,7 @@ from ..exceptions import ParameterError
 from ..geometry import DeltaRobot
 from ._json import _json_safe
 from ._family import without_limits
-from .identify import Identifiability, _analyse, _keep_weights, identifiability
+from .identify import Identifiability, _analyse, _held, _keep_weights, identifiability
 from .kinds import DEFAULT_SURFACE, PROBE, ProbeSetup
 from .measurements import Measurements
 from .model import _Model, parameter_candidates, resolve_names
@@ -245,7 +245,9 @@ def _candidate_rows(robot: DeltaRobot, meas: Measurements, frame: bool, fit: str
     model = _Model(robot, meas, np.eye(3) if frame else None)
     full = np.concatenate([robot.errors.as_vector(), np.zeros(6 if frame else 0), model.nuisance_start(robot)])
     explicit = resolve_names(fit, frame=frame, family=robot)
-    names = (explicit or parameter_candidates(frame, family=robot)) + model.nuisance_names()
+    held = set(_held(meas))  # a level surface's tilts: held at their start, not fitted
+    names = (explicit or parameter_candidates(frame, family=robot)) + [
+        n for n in model.nuisance_names() if n not in held]
     idx = [model.full_names().index(name) for name in names]
     Jfull = model.jacobian(full)[:, idx]
     scale = model.position_effect(full)[idx]

@@ -33,7 +33,11 @@ class ParameterEstimate:
     std_error : float
         Standard error (NaN if not fitted).
     status : str
-        ``'fitted'``, ``'fixed: not identifiable (...)'`` or ``'fixed: not selected'``.
+        ``'fitted'``, ``'fixed: not identifiable (...)'``, ``'fixed: not selected'``,
+        ``'fixed: not fitted for want of rows'`` (a member of the automatic base set left out
+        because the rows are too few: :attr:`CalibrationResult.capped`) or ``'fixed: held at
+        its start value (a level surface)'`` (a probe surface's tilt with
+        :attr:`~deltacomp.calibration.ProbeSetup.level`).
     estimates : str
         What a fitted value stands for when fixed parameters fold into it (``'da_2 + Re_2'``);
         the name itself otherwise.
@@ -187,6 +191,14 @@ class CalibrationResult:
     message : str
     nfev : int
         Residual evaluations over all passes.
+    capped : tuple of str
+        The members of the automatic base set not fitted because the rows are too few for all
+        of them (the fit kept the ones the rows see best, leaving ``capped_dof`` degrees of
+        freedom); empty when nothing was capped (always with an explicit ``fit``). Their
+        estimates are their start values.
+    capped_note : str
+        One line saying so: ``'7 rows: fitted 6 of 8 identifiable parameters; not fitted for
+        want of rows: dangle_1, dangle_2'`` ('' when nothing was capped).
     """
 
     robot: DeltaRobot
@@ -208,6 +220,8 @@ class CalibrationResult:
     converged: bool
     message: str
     nfev: int
+    capped: tuple[str, ...] = ()
+    capped_note: str = ""
 
     # the built-in kinds' residuals in their own shapes ((n, 3) and (m,); empty without such rows)
     position_residuals_mm = property(lambda self: _residuals_of(self.residuals_mm, POSITION))
@@ -270,17 +284,24 @@ class CalibrationResult:
             f"{'converged' if self.converged else 'NOT converged'}: {self.message}",
         ]
 
+        if self.capped_note:
+            lines.append(self.capped_note)
+        held = [p.name for p in self.parameters if p.status.startswith("fixed: held")]
+        if held:
+            lines.append(f"held at their start values (a level surface): {', '.join(held)}")
         lines.append(f"residual before: {self.before.describe()}")
         lines.append(f"residual after:  {self.after.describe()}")
         # exact dependencies are short (r2 as -r1, dd as a surface's height); a long one is a
-        # faint direction fixed by the rank tolerance: counted here, written out in the report
-        short = [d for d in idf.dependencies if len(d.coefficients) <= 4]
+        # faint direction fixed by the rank tolerance: counted here, written out in the report.
+        # A parameter left out for want of rows is said above, not as unidentifiable.
+        deps = [d for d in idf.dependencies if d.fixed not in self.capped]
+        short = [d for d in deps if len(d.coefficients) <= 4]
         for d in short:
             lines.append(f"not identifiable: {d.direction} ({d.acts_as}); {d.fixed} fixed")
-        if len(short) < len(idf.dependencies):
-            lines.append(f"not identifiable: {len(idf.dependencies) - len(short)} more combinations, seen "
+        if len(short) < len(deps):
+            lines.append(f"not identifiable: {len(deps) - len(short)} more combinations, seen "
                          f"too faintly (rank tolerance {idf.rtol:g}), fixed at their start: "
-                         + ", ".join(d.fixed for d in idf.dependencies if d not in short) + " (the report has them)")
+                         + ", ".join(d.fixed for d in deps if d not in short) + " (the report has them)")
         for b in idf.invisible[:8]:
             lines.append(f"invisible (moves the tool, not the readings): {b.describe()}")
         for b in idf.nearly_invisible[:8]:
@@ -301,6 +322,8 @@ class CalibrationResult:
                 for p in self.parameters
             ],
             "fitted": list(self.fitted),
+            "capped": list(self.capped),
+            "capped_note": self.capped_note,
             "identifiability": self.identifiability.to_dict(),
             "frame": None if self.frame is None else self.frame.to_dict(),
             "residual_std": self.residual_std,

@@ -121,6 +121,10 @@ def _add_fit_options(p: argparse.ArgumentParser, *, required: bool) -> None:
                    "start value with --fit-probe-offset)")
     p.add_argument("--fit-probe-offset", action="store_true",
                    help="probe rows: fit the probe offset (probe_offset, mm) with the robot")
+    p.add_argument("--level-bed", action="store_true",
+                   help="probe rows: assume every probed surface is level (perpendicular to the robot's "
+                   "vertical axis; a printer's bed trammed to its towers): its tilts surface_NAME_tilt_x, "
+                   "_tilt_z are held at 0 rad and only its height is fitted")
     p.add_argument("--rank-rtol", type=number(lo=0, hi=1, lo_open=True, hi_open=True), default=None,
                    help="rank tolerance of the base set (default 1e-8; 3e-3 with probe rows and no position rows)")
     add_singular_options(p, refuse=False)
@@ -159,7 +163,8 @@ def _probe_setup(args: argparse.Namespace) -> ProbeSetup:
     try:
         return ProbeSetup.of(_parse_named_mm(args.surface_offset, "--surface-offset"),
                              probe_offset_mm=getattr(args, "probe_offset_mm", 0.0),
-                             fit_probe_offset=getattr(args, "fit_probe_offset", False))
+                             fit_probe_offset=getattr(args, "fit_probe_offset", False),
+                             level=getattr(args, "level_bed", False))
     except ParameterError as exc:
         raise ParameterError(f"--surface-offset: {exc}") from None
 
@@ -393,7 +398,8 @@ def run_fit(args: argparse.Namespace) -> int:
     n_probe = meas.n_rows("probe")
     if not n_probe:
         given = [o for o, v in (("--surface-offset", args.surface_offset), ("--fit-probe-offset", args.fit_probe_offset),
-                                ("--probe-offset-mm", args.probe_offset_mm != 0.0)) if v]
+                                ("--probe-offset-mm", args.probe_offset_mm != 0.0), ("--level-bed", args.level_bed))
+                 if v]
         if given:
             raise ParameterError(f"{', '.join(given)}: apply to probe rows, and {', '.join(map(str, args.inp))} "
                                  "has none")
@@ -415,7 +421,8 @@ def run_fit(args: argparse.Namespace) -> int:
     if n_probe:
         b = meas.of("probe")
         report["probe"] = {"surfaces": dict(Counter(b.tags)), "surface_offsets_mm": dict(setup.surface_offsets),
-                           "probe_offset_mm": setup.probe_offset_mm, "fit_probe_offset": setup.fit_probe_offset}
+                           "probe_offset_mm": setup.probe_offset_mm, "fit_probe_offset": setup.fit_probe_offset,
+                           "level_bed": setup.level}
     if args.compare_error_map:
         from ..errormap import compare_with_model
 

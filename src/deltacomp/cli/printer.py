@@ -69,7 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             "--out-dir printer-klipper",
             "deltacomp export klipper --robot printer --out printer.cfg",
             "deltacomp printer --probe printer_probe_klipper.txt --firmware klipper --config printer.cfg "
-            "--out-dir printer-from-cfg"),
+            "--out-dir printer-from-cfg",
+            "deltacomp printer --probe printer_probe_klipper.txt --firmware klipper --robot printer --level-bed "
+            "--out-dir printer-level"),
     )
     p.add_argument("--probe", required=True, metavar="FILE", help="the probe output (console text or CSV)")
     p.add_argument("--firmware", required=True, choices=FIRMWARES,
@@ -92,6 +94,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the fit's loss: linear (least squares, default), or a robust one that names "
                    "the triggers far off the others (a missed or double trigger) as outliers and "
                    "leaves them out")
+    p.add_argument("--level-bed", action="store_true",
+                   help="assume the bed is level (trammed square to the towers, as Klipper's DELTA_CALIBRATE "
+                   "assumes): its two tilts are held at 0 and only its height is fitted, which leaves "
+                   "two more of few triggers (DELTA_CALIBRATE's 7) to the printer's parameters; a bed "
+                   "that is tilted after all is then fitted as endstop and tower errors")
     p.add_argument("--out-dir", default="deltacomp-printer", metavar="DIR",
                    help="output folder (default: deltacomp-printer)")
     p.set_defaults(func=run_printer)
@@ -146,7 +153,7 @@ def run_printer(args: argparse.Namespace) -> int:
     # job in about a second, while loading the compiled kernels would cost more than that
     with backend("numpy"), np.errstate(all="ignore"):
         result = run_printer_job(readings, controller, args.firmware, loss=args.loss, kinematics_source=where,
-                                current_config=config_text)
+                                 current_config=config_text, level_bed=args.level_bed)
     if default:  # a fit through the wrong kinematics looks as good as one through the right ones
         print(f"deltacomp {args.command}: warning: no --config or --robot given: the probe heights were "
               f"read through the built-in printer's kinematics ({kinematics_words(controller)}), not "

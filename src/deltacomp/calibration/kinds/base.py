@@ -242,6 +242,11 @@ class MeasurementKind:
         ``'rad'``), in their order in the parameter vector."""
         return ()
 
+    def held_nuisance(self, rows: MeasurementRows) -> tuple[str, ...]:
+        """Names among :meth:`nuisance` held at their start values, never fitted (a probe's
+        level surfaces: their tilts); none by default."""
+        return ()
+
     def nuisance_start(self, rows: MeasurementRows, tool: NDArray[np.float64]) -> NDArray[np.float64]:
         """Start values ``(k,)`` of :meth:`nuisance` from the start robot's tool positions
         ``(n_poses, n, 3)`` mm at the rows' poses."""

@@ -8,7 +8,9 @@ Y up). These three parameters per surface are the kind's own (nuisance) paramete
 the robot. A surface of known height above the reference surface ``bed`` (a gauge block,
 :attr:`ProbeSetup.surface_offsets`) shares the bed's three parameters and adds none. The probe tip
 is ``probe_offset`` mm below the tool point (fixed, default 0, or fitted:
-:attr:`ProbeSetup.fit_probe_offset`).
+:attr:`ProbeSetup.fit_probe_offset`). A surface assumed level (:attr:`ProbeSetup.level`: a
+printer's bed trammed flat, as Klipper's ``DELTA_CALIBRATE`` assumes) keeps its two tilts at 0:
+they stay in the parameter vector, held (:meth:`ProbeKind.held_nuisance`), never fitted.
 
 The equation of a row: the signed distance from the probe tip ``T(theta) - o e_y`` to its row's
 plane is 0,
@@ -67,16 +69,23 @@ class ProbeSetup:
         Fit ``probe_offset`` (mm) with the robot.
     reference : str
         The surface the offsets are relative to.
+    level : bool
+        Assume every surface is level (perpendicular to the robot's vertical axis: a printer's
+        bed trammed to its towers): its tilts ``surface_<name>_tilt_x``, ``_tilt_z`` are held at
+        0 rad, only its height is fitted. Two parameters fewer: a fit from few rows (Klipper's 7
+        ``DELTA_CALIBRATE`` points) keeps them for the robot; a bed that is tilted after all
+        leaves its tilt in the robot's parameters (the endstops, the tower tilts).
     """
 
     surface_offsets: tuple[tuple[str, float], ...] = ()
     probe_offset_mm: float = 0.0
     fit_probe_offset: bool = False
     reference: str = DEFAULT_SURFACE
+    level: bool = False
 
     @classmethod
     def of(cls, surface_offsets: Mapping[str, float] | None = None, *, probe_offset_mm: float = 0.0,
-           fit_probe_offset: bool = False, reference: str = DEFAULT_SURFACE) -> "ProbeSetup":
+           fit_probe_offset: bool = False, reference: str = DEFAULT_SURFACE, level: bool = False) -> "ProbeSetup":
         """A checked setup: surface names, finite offsets (mm), none for the reference itself."""
         _check_surface_name(reference, "reference surface")
         offs = []
@@ -93,7 +102,9 @@ class ProbeSetup:
             offs.append((name, v))
         if not math.isfinite(float(probe_offset_mm)):
             raise ParameterError(f"probe_offset_mm: expected a finite number of mm, got {probe_offset_mm!r}")
-        return cls(tuple(sorted(offs)), float(probe_offset_mm), bool(fit_probe_offset), reference)
+        if not isinstance(level, (bool, np.bool_)):
+            raise ParameterError(f"level: expected True or False, got {level!r}")
+        return cls(tuple(sorted(offs)), float(probe_offset_mm), bool(fit_probe_offset), reference, bool(level))
 
 
 _DEFAULT_SETUP = ProbeSetup()
@@ -238,6 +249,14 @@ class ProbeKind(MeasurementKind):
 
     def nuisance(self, rows: MeasurementRows) -> tuple[tuple[str, str], ...]:
         return self._layout(rows).names
+
+    def held_nuisance(self, rows: MeasurementRows) -> tuple[str, ...]:
+        """The kind's own parameters held at their start values: every surface's tilts (0 rad)
+        when the setup assumes level surfaces (:attr:`ProbeSetup.level`), else none."""
+        setup: ProbeSetup = rows.options or _DEFAULT_SETUP
+        if not setup.level:
+            return ()
+        return tuple(f"surface_{s}_tilt_{a}" for s in self._layout(rows).surfaces for a in "xz")
 
     def _unpack(self, rows: MeasurementRows, p: NDArray[np.float64]):
         lay = self._layout(rows)
