@@ -145,3 +145,23 @@ def test_an_exception_of_the_caller_stops_the_writer_and_writes_nothing(tmp_path
             raise KeyError("the caller fails")
     assert not out.exists() and not list(tmp_path.iterdir())
     assert not threads_named("deltacomp-write-behind")
+
+
+def test_the_writer_formats_big_float_columns_compiled_with_arrows_bytes(tmp_path, monkeypatch):
+    pytest.importorskip("numba")
+    import deltacomp.io.stream as stream
+
+    rng = np.random.default_rng(3)
+    n = stream.FORMAT_KERNEL_MIN + 5
+    bits = rng.integers(0, 2**64, n, dtype=np.uint64).view(np.float64)  # every kind of double
+    cols = {"a_mm": bits, "b_deg": rng.uniform(-180, 180, n), "k": np.arange(n)}
+    calls = []
+    real = stream._compiled_formatter
+    monkeypatch.setattr(stream, "_compiled_formatter", lambda m: calls.append(real(m)) or calls[-1])
+    with ChunkWriter(tmp_path / "kernel.csv", list(cols)) as w:
+        w.write(cols)
+    assert calls == [True, True]  # both float columns by the kernel (numba is loaded here)
+    monkeypatch.setattr(stream, "_compiled_formatter", lambda m: False)
+    with ChunkWriter(tmp_path / "arrow.csv", list(cols)) as w:
+        w.write(cols)
+    assert (tmp_path / "kernel.csv").read_bytes() == (tmp_path / "arrow.csv").read_bytes()

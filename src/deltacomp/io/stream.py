@@ -596,6 +596,24 @@ def _plain(col: Any) -> bool:
     return not any(ch in raw for ch in (b",", b'"', b"\n", b"\r"))
 
 
+#: Columns of at least this many floats are formatted by the compiled formatter
+#: (:mod:`deltacomp.io._shortest`, the same bytes as Arrow's cast) when numba is loaded already.
+#: Measured (2-core Xeon VM, benchmarks/bench_format.py): ~40 against ~100 ns a number, for a
+#: load of ~45 ms once numba runs; one CLI chunk (16,384 rows): the point-file commands load
+#: numba only from 100,000 rows (cli._common.SMALL_BATCH_ROWS), 3e5+ numbers, where it pays.
+FORMAT_KERNEL_MIN = 1 << 14
+
+
+def _compiled_formatter(n: int) -> bool:
+    """Whether to format ``n`` floats with the compiled formatter: never a reason to import
+    numba (a command on the NumPy path keeps its start-up), nor under ``DELTACOMP_NO_NUMBA``."""
+    import os
+    import sys
+
+    return (n >= FORMAT_KERNEL_MIN and "numba" in sys.modules
+            and os.environ.get("DELTACOMP_NO_NUMBA", "") in ("", "0"))
+
+
 def _as_text(values: Any, name: str) -> Any:
     """One output column as an Arrow string array ready for a CSV line (shortest round-trip
     floats, ``true``/``false``, text quoted where CSV needs it)."""
@@ -631,6 +649,10 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
         # shortest round-trip digits (double-conversion); never needs quotes
         if not pa.types.is_float64(values.type):
             values = pc.cast(values, pa.float64())
+        if _compiled_formatter(len(values)) and not values.null_count:
+            from ._shortest import format_shortest
+
+            return format_shortest(values.to_numpy(zero_copy_only=False)), True
         return pc.cast(values, pa.string()), True
     if pa.types.is_integer(values.type) or pa.types.is_boolean(values.type):
         return pc.cast(values, pa.string()), True
