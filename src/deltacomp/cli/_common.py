@@ -234,12 +234,15 @@ def open_chunks(path: str, columns=POINT_COLUMNS):
     # keeps them: measured ~20 MB lower peak RSS on 1e6 rows, the same speed
     pa.set_memory_pool(pa.system_memory_pool())
     # parsing on the second core while this one computes (the writer formats on it too:
-    # ChunkWriter(background=True)); two chunks ahead bound the memory
+    # ChunkWriter(background=True))
     return read_chunks(path, columns, chunk_rows=chunk_rows(), prefetch=CLI_PREFETCH)
 
 
-#: Chunks the CLI's reading thread may be ahead (:func:`open_chunks`).
-CLI_PREFETCH = 2
+#: Chunks the CLI's reading thread may be ahead (:func:`open_chunks`). Measured (2-core Xeon VM,
+#: `compensate --predictor exact` on 5e6 rows, `/usr/bin/time`): 1 ahead (and 1 queued for the
+#: writer) peaked at 286-289 MB against 291-308 MB for 2 and 2, at the same speed (`ik`, 1e6 rows:
+#: 1.34-1.43 against 1.32-1.44 s wall).
+CLI_PREFETCH = 1
 
 
 def output_columns(input_columns, names) -> list[str]:

@@ -804,13 +804,14 @@ class ChunkWriter(CommitOnExit):
 
 
 class _Behind:
-    """Calls of ``work(*item)`` for the items put, in order, by a daemon thread at most two
-    items behind the caller; its first exception is raised by the next :meth:`put` or by
-    :meth:`finish` (the later items are dropped)."""
+    """Calls of ``work(*item)`` for the items put, in order, by a daemon thread: one item at
+    work and at most one waiting (more only held memory: ``cli._common.CLI_PREFETCH``); its
+    first exception is raised by the next :meth:`put` or by :meth:`finish` (the later items
+    are dropped)."""
 
     def __init__(self, work):
         self._work = work
-        self._q: queue.Queue = queue.Queue(maxsize=2)
+        self._q: queue.Queue = queue.Queue(maxsize=1)
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="deltacomp-write-behind",
