@@ -76,8 +76,9 @@ def plot_frame(robot, point: ArrayLike = (0.0, 50.0, 0.0), ax=None):
         line(S[i], E, color="tab:orange", lw=2)
         ax.scatter(*S[i], color="tab:blue", s=40, marker="s")
         ang = np.degrees(ch.angle[i])
-        ax.text(*(base[i] * 1.12 + [0.0, 0.0, -10.0]),
-                f"tower {TOWER_NAMES[i]} ({ang:.0f}°)", fontsize=8)
+        # at the tower's top: at its foot the labels met the tool's and the axes' (looked at)
+        ax.text(*(base[i] + (top[i] + ch.carriage[i] + 12.0) * d[i]),
+                f"tower {TOWER_NAMES[i]} ({ang:.0f}°)", fontsize=8, ha="center")
         ax.text(*(S[i] + [6.0, 6.0, 6.0]), f"s{i + 1} = {s[i]:.1f} mm", fontsize=7)
     L = 0.6 * R
     for vec, name, col in (((L, 0, 0), "X", "r"), ((0, L, 0), "Y", "g"), ((0, 0, L), "Z", "b")):
@@ -86,8 +87,8 @@ def plot_frame(robot, point: ArrayLike = (0.0, 50.0, 0.0), ax=None):
     ax.text(0.0, 0.0, -15.0, "O", fontsize=10)
     ax.scatter(*T, color="k", s=20)
     Tm = robot.to_machine(T_int)
-    ax.text(T[0] + 8.0, T[1], T[2] - 20.0,
-            f"tool ({Tm[0]:.0f}, {Tm[1]:.0f}, {Tm[2]:.0f}) mm", fontsize=8)
+    ax.text(T[0] - 8.0, T[1], T[2] - 20.0,
+            f"tool ({Tm[0]:.0f}, {Tm[1]:.0f}, {Tm[2]:.0f}) mm", fontsize=8, ha="right")
     ax.set_xlabel("X (mm)")
     ax.set_ylabel("Y (mm)")
     ax.set_zlabel("Z (mm, up)")
