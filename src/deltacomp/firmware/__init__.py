@@ -521,16 +521,24 @@ def read_header(lines: list[str], settings: ExportSettings, source: str) -> Expo
     return settings
 
 
+#: Decimals kept in a firmware configuration: 1e-12 mm / 1e-12 deg (5e-13 of rounding, far below
+#: any tolerance here and below the tests' 1e-9 mm agreement), so that 249.8 - 250.2 prints as
+#: -0.4, not the -0.39999999999997726 of the subtraction's rounding (a user reads these lines).
+FIRMWARE_DECIMALS = 12
+
+
 def fmt_deg(x: float) -> str:
-    """An angle in degrees, rounded to 1e-12 deg (2e-14 rad: far below any tolerance here) so
-    that 120 deg from radians prints as 120, not 120.00000000000001."""
-    return fmt(round(float(x), 12))
+    """An angle in degrees, rounded to :data:`FIRMWARE_DECIMALS` decimals (120 deg from radians
+    prints as 120, not 120.00000000000001)."""
+    return fmt(x)
 
 
 def fmt(x: float) -> str:
-    """A number written so that reading it back gives the same float (the shortest such digits),
-    without an exponent (RepRapFirmware's G-code parser reads 'e' as a parameter letter)."""
-    return np.format_float_positional(float(x) + 0.0, unique=True, trim="-")  # + 0.0: no "-0"
+    """A number rounded to :data:`FIRMWARE_DECIMALS` decimals and written with the shortest digits
+    that read back as that float, without an exponent (RepRapFirmware's G-code parser reads 'e' as
+    a parameter letter)."""
+    v = round(float(x), FIRMWARE_DECIMALS) + 0.0  # + 0.0: no "-0"
+    return np.format_float_positional(v, unique=True, trim="-")
 
 
 # the linear-Delta formats (deltacomp.firmware.linear and its format modules)
