@@ -30,7 +30,8 @@ than the wall time when other jobs take the cores) and their ratio (before / aft
 tree is faster), with the load average before and after (the machine is shared: only the ratios
 of interleaved runs mean much). ``--phases`` times ``ik``'s steps in one process (start-up
 imports, the first kernel call, reading, the kernel, the singular-pose check, formatting and
-writing) on the first ``--rows``.
+writing) on the first ``--rows``, one after the other (no reading or writing thread, unlike
+the command: the steps' own costs, whose sum exceeds the command's wall time).
 Goals (issue #14): ik >= 1e6 rows/s and compensate >= 3e5 rows/s on 1e6 rows; peak RSS <= 300
 MB on 5e6 rows for ik, errors and compensate.
 """
@@ -164,6 +165,8 @@ import numpy as np; lap("import numpy")
 import pyarrow, pyarrow.compute, pyarrow.csv; lap("import pyarrow")
 import deltacomp as dc
 from deltacomp.cli import build_parser
+from deltacomp.backends import skip_numba_blas_probe
+skip_numba_blas_probe()  # as cli.main does
 build_parser("ik"); lap("import deltacomp + ik's parser")
 import numba; lap("import numba")
 robot = dc.DeltaRobot.paper()
