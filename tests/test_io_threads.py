@@ -165,3 +165,79 @@ def test_the_writer_formats_big_float_columns_compiled_with_arrows_bytes(tmp_pat
     with ChunkWriter(tmp_path / "arrow.csv", list(cols)) as w:
         w.write(cols)
     assert (tmp_path / "kernel.csv").read_bytes() == (tmp_path / "arrow.csv").read_bytes()
+
+
+def test_a_writer_error_before_the_callers_error_is_the_one_raised(tmp_path, monkeypatch):
+    import errno
+
+    from deltacomp.exceptions import DeltaCompError
+
+    out = tmp_path / "o.csv"
+    out.write_text("old")
+    real = ChunkWriter._write
+    calls = []
+
+    def full_disk(self, data, n):
+        calls.append(n)
+        if len(calls) == 2:  # the second chunk meets a full disk, in the writing thread
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(self, data, n)
+
+    monkeypatch.setattr(ChunkWriter, "_write", full_disk)
+    with pytest.raises(OSError, match=r"No space left on device: '.*o\.csv'") as info:
+        with ChunkWriter(out, ["a_mm"], background=True) as w:
+            for _ in range(3):
+                w.write({"a_mm": np.arange(100.0)})
+            # the caller fails later (e.g. an unreachable row found after the loop)
+            raise DeltaCompError("3 of 300 row(s) unreachable")
+    assert isinstance(info.value.__cause__, DeltaCompError)  # the caller's, chained
+    assert out.read_text() == "old" and sorted(q.name for q in tmp_path.iterdir()) == ["o.csv"]
+    assert not threads_named("deltacomp-write-behind")
+
+
+def test_background_write_checks_the_columns_at_once(tmp_path):
+    with pytest.raises(ValueError, match=r"column 'a_mm': expected a 1-D array, got shape \(2, 2\)"):
+        with ChunkWriter(tmp_path / "o.csv", ["a_mm"], background=True) as w:
+            w.write({"a_mm": np.zeros((2, 2))})
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_missing_numbers_beside_quoted_text_keep_their_rows(tmp_path, background):
+    import pyarrow as pa
+
+    from deltacomp.io import read_csv
+
+    out = tmp_path / "o.csv"
+    with ChunkWriter(out, ["a_mm", "t", "k"], background=background) as w:
+        w.write({"a_mm": pa.array([1.0, None, 2.0]), "t": np.array(["x,y", "p", "q"]),
+                 "k": pa.array([1, 2, None])})
+    t = read_csv(out)
+    assert [row[1] for row in t.rows] == ["x,y", "p", "q"]
+    assert out.read_text().splitlines()[1:] == ['1,"x,y",1', ",p,2", "2,q,"]
+
+
+def test_a_stalled_pipe_is_read_in_the_callers_thread_and_sigterm_ends_it(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "o.csv"
+    out.write_text("old")
+    p = subprocess.Popen([sys.executable, "-m", "deltacomp", "ik", "--in", "-", "--out", str(out)],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        p.stdin.write(b"x_mm,y_mm,z_mm\n" + b"0,-500,0\n" * 10)
+        p.stdin.flush()  # and the writer stalls: stdin stays open
+        time.sleep(2.0)
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        rc = p.wait(timeout=30)
+        waited = time.monotonic() - t0
+    finally:
+        p.kill() if p.poll() is None else None
+        p.stdin.close()
+    assert rc == 143 and waited < 5.0, (rc, waited)
+    assert p.stderr.read().decode().strip().splitlines() == ["deltacomp ik: terminated"]
+    assert out.read_text() == "old" and sorted(q.name for q in tmp_path.iterdir()) == ["o.csv"]

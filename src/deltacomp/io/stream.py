@@ -178,9 +178,9 @@ def _floats(source: str, col: Any, name: str, where, allow_nan: bool) -> NDArray
 
 
 # --------------------------------------------------------------------------- threads
-#: Seconds a stopping reader or writer thread is waited for (a regular file's block is read
-#: and parsed in milliseconds; a FIFO whose writer stalls is left to the daemon thread).
-_JOIN_S = 10.0
+#: Seconds a stopping reader or writer thread is waited for: a block of a regular file (the
+#: only input read ahead) is read and parsed, or a chunk formatted, in milliseconds.
+_JOIN_S = 2.0
 
 
 def _put(q: "queue.Queue", item: Any, stop: threading.Event) -> bool:
@@ -227,7 +227,7 @@ class _Ahead:
                 else:
                     raise item
         finally:
-            self.stop()
+            self._stop.set()  # the thread ends at its next put; ChunkReader.close waits for it
 
     def stop(self) -> None:
         """Stop the thread (it finishes the block at hand) and wait for it."""
@@ -257,12 +257,28 @@ class ChunkReader:
             self._open_parquet(path)
         else:
             self._open_csv(path)
+        if self.prefetch and not self._regular_file():
+            # a pipe, FIFO or terminal may stall: read it in the caller's thread, where Ctrl-C
+            # and SIGTERM interrupt a blocked read (a reading thread would hold the file, and
+            # stdin's lock at the interpreter's exit)
+            self.prefetch = 0
         cols = set(self.columns)
         missing = [n for n in self.float_columns if n not in cols]
         if missing:
             self.close()
             raise InputFileError(f"{self.source}: missing column(s) {missing}; the header has "
                                  f"{self.columns}")
+
+    def _regular_file(self) -> bool:
+        import os
+        import stat
+
+        if self.parquet:
+            return True
+        try:
+            return stat.S_ISREG(os.fstat(self._fh.fileno()).st_mode)
+        except (AttributeError, OSError, ValueError):  # a file object without a descriptor
+            return False
 
     # ---- Parquet
     def _open_parquet(self, path: str | Path) -> None:
@@ -573,7 +589,10 @@ def read_chunks(path: str | Path, float_columns: Sequence[str] = (), *,
         With ``prefetch=k > 0`` a thread reads and parses up to ``k`` chunks ahead while the
         caller works on the current one (Arrow's parsing and conversion release the GIL: the
         second core does them); the chunks, their numbers and every error are the same, in the
-        same order. Memory: ``k + 2`` chunks instead of one. The reader is then iterated once.
+        same order. Memory: ``k + 2`` chunks instead of one. The reader is then iterated once,
+        and :attr:`ChunkReader.rows_read` runs ahead of the caller until the end. Only a regular
+        file (or Parquet) is read ahead; standard input, a pipe or a FIFO is read in the caller's
+        thread, where a signal interrupts a read that waits for a stalled writer.
 
     Returns
     -------
@@ -612,6 +631,14 @@ def _compiled_formatter(n: int) -> bool:
 
     return (n >= FORMAT_KERNEL_MIN and "numba" in sys.modules
             and os.environ.get("DELTACOMP_NO_NUMBA", "") in ("", "0"))
+
+
+def _empty_for_null(text: Any) -> Any:
+    """Missing values (a Parquet column's nulls) as empty cells: a null joined into a line would
+    make the whole line null, and the row would be dropped."""
+    import pyarrow.compute as pc
+
+    return pc.fill_null(text, "") if text.null_count else text
 
 
 def _as_text(values: Any, name: str) -> Any:
@@ -653,9 +680,9 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
             from ._shortest import format_shortest
 
             return format_shortest(values.to_numpy(zero_copy_only=False)), True
-        return pc.cast(values, pa.string()), True
+        return _empty_for_null(pc.cast(values, pa.string())), True
     if pa.types.is_integer(values.type) or pa.types.is_boolean(values.type):
-        return pc.cast(values, pa.string()), True
+        return _empty_for_null(pc.cast(values, pa.string())), True
     if not pa.types.is_string(values.type):
         values = pc.cast(values, pa.string())
     if values.null_count:
@@ -683,9 +710,13 @@ class ChunkWriter(CommitOnExit):
         Lines written first as ``# ...`` (CSV) or kept in the Parquet file's metadata.
     background : bool
         Format and write in a thread while the caller computes the next chunk (Arrow's
-        formatting releases the GIL: the second core does it). :meth:`write` then takes a copy
-        of NumPy inputs (Arrow arrays are immutable), and an error of the thread (a full disk)
-        is raised by the next :meth:`write` or by :meth:`commit`; the bytes are the same.
+        formatting releases the GIL: the second core does it); the bytes are the same.
+        :meth:`write` then checks the columns and takes a copy of NumPy inputs at once; Arrow
+        arrays are taken as they are (one made from a NumPy array without a copy must not be
+        changed through it until :meth:`commit`). An error of the thread (a full disk) is raised
+        by the next :meth:`write`, by :meth:`commit`, or, when the ``with`` block raises, in place
+        of the block's exception (it concerns an earlier chunk: without the thread it would
+        have come first). :attr:`rows_written` counts the rows written so far by the thread.
     """
 
     def __init__(self, path: str | Path, columns: Sequence[str], *, comment: str | None = None,
@@ -733,9 +764,17 @@ class ChunkWriter(CommitOnExit):
             return
         import pyarrow as pa
 
-        # the thread formats later: a copy of what the caller may still change
-        owned = {c: (data[c] if isinstance(data[c], (pa.Array, pa.ChunkedArray))
-                     else np.array(data[c])) for c in self.columns}
+        # the thread formats later: a copy of what the caller may still change, checked here
+        owned = {}
+        for c in self.columns:
+            v = data[c]
+            if not isinstance(v, (pa.Array, pa.ChunkedArray)):
+                v = np.array(v)
+                if v.ndim != 1:
+                    raise ValueError(f"column '{c}': expected a 1-D array, got shape {v.shape}")
+                if v.dtype.kind == "c":
+                    raise ValueError(f"column '{c}': complex values cannot be written")
+            owned[c] = v
         self._behind.put((owned, n))
 
     def _write_checked(self, data: Mapping[str, Any], n: int) -> None:
@@ -802,6 +841,16 @@ class ChunkWriter(CommitOnExit):
             self._behind.stop()
         self._out.abort()
 
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and issubclass(exc_type, Exception) and self._behind is not None:
+            # the thread's chunks came before the one that failed: its error (a full disk) would
+            # have been raised first without the thread, so it is the one reported
+            err = self._behind.drain()
+            if err is not None:
+                self.abort()
+                raise err from exc
+        super().__exit__(exc_type, exc, tb)
+
 
 class _Behind:
     """Calls of ``work(*item)`` for the items put, in order, by a daemon thread: one item at
@@ -820,12 +869,7 @@ class _Behind:
 
     def _run(self) -> None:
         while True:
-            try:
-                item = self._q.get(timeout=0.05)
-            except queue.Empty:
-                if self._stop.is_set():
-                    return
-                continue
+            item = self._q.get()  # None: the end (finish, drain or stop put it)
             if item is None:
                 return
             if self._error is None and not self._stop.is_set():
@@ -847,14 +891,32 @@ class _Behind:
 
     def finish(self) -> None:
         """Wait for every item to be done; raise the thread's error, if any."""
-        _put(self._q, None, self._stop)
-        self._thread.join()
+        if _put(self._q, None, self._stop):
+            self._thread.join()
+        else:  # stopped after an error: wake and end the thread
+            self.stop()
         self._raise()
+
+    def drain(self) -> BaseException | None:
+        """Let the thread do the items put so far, then end it; its error, if any."""
+        if self._thread.is_alive() and _put(self._q, None, self._stop):
+            self._thread.join(_JOIN_S)
+        err, self._error = self._error, None
+        return err
 
     def stop(self) -> None:
         """Drop what is left and wait for the item at hand."""
         self._stop.set()
         if self._thread.is_alive():
+            try:  # wake the thread if it waits for an item
+                while True:
+                    self._q.get_nowait()
+            except queue.Empty:
+                pass
+            try:
+                self._q.put_nowait(None)
+            except queue.Full:
+                pass
             self._thread.join(_JOIN_S)
 
 
