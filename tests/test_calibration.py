@@ -432,3 +432,26 @@ def test_read_measurements_lists_bad_rows(tmp_path):
     r.write_text("a_mm,b_mm\n1,2\n")
     with pytest.raises(cal.MeasurementError, match="none of the position columns"):
         cal.read_measurements(r)
+
+
+def test_many_rows_never_ask_for_a_square_matrix_of_the_rows(nominal, monkeypatch):
+    """The blind-direction analysis of a fit took ``svd(A, full_matrices=True)`` of the rows:
+    26.8 GiB for 20,000 positions (a MemoryError). No SVD of the fit asks for the (rows x rows)
+    factor any more."""
+    rng = np.random.default_rng(5)
+    true = nominal.with_errors(random_errors(rng))
+    sim = cal.simulate_positions(true, nominal.inverse(random_workspace_points(rng, 1500)),
+                                 noise_mm=NOISE, rng=rng)
+    real = np.linalg.svd
+    square = []
+
+    def svd(a, full_matrices=True, compute_uv=True, **kw):
+        if full_matrices and compute_uv and a.ndim == 2 and a.shape[0] > max(a.shape[1], 100):
+            square.append(a.shape)
+        kw["compute_uv"] = compute_uv
+        return real(a, full_matrices=full_matrices, **kw)
+
+    monkeypatch.setattr(np.linalg, "svd", svd)
+    res = cal.calibrate(nominal, sim.measurements)
+    assert res.converged and res.after.position_rms_mm < 0.03
+    assert square == []

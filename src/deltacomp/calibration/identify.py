@@ -539,7 +539,7 @@ def _blind_directions(model, full: NDArray[np.float64], names: Sequence[str],
     keep = sg > 1e-9 * sg[0]
     W = Vg[keep].T / sg[keep]  # parameter directions of unit tool motion (|G W c| = |c|)
     A = Jr @ W
-    _, sa, Va = np.linalg.svd(A, full_matrices=True)
+    _, sa, Va = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])  # Va is all that is used: (k, k)
     sa = np.concatenate([sa, np.zeros(W.shape[1] - sa.size)])
     vis = sa * math.sqrt(P / len(J))
     x, z = T[:, 0], T[:, 2]
