@@ -343,17 +343,10 @@ def test_plan_needs_enough_poses(nominal):
 # --------------------------------------------------------------------------- bad input
 def test_too_few_measurements_says_how_many(nominal, plan30):
     m = cal.simulate_positions(nominal, plan30.theta[:5], noise_mm=0.0).measurements
-    # one row: refused, saying what the automatic choice needs
     with pytest.raises(cal.MeasurementError, match="at least 6 position rows, or 17 distance rows"):
-        cal.calibrate(nominal, m.subset([0]))
+        cal.calibrate(nominal, m)
     with pytest.raises(cal.MeasurementError, match="3 parameters .* at least 2 position rows"):
         cal.calibrate(nominal, m.subset([0]), fit="dtheta")
-    # 5 rows (15 equations) for 16 identifiable parameters: the automatic choice is capped at 14
-    # (one degree of freedom) and names the two it left out
-    res = cal.calibrate(nominal, m)
-    assert len(res.fitted) == 14 and res.dof == 1 and len(res.capped) == 2
-    assert res.capped_note == ("5 rows (15 equations): fitted 14 of 16 identifiable parameters; not fitted "
-                               "for want of rows: " + ", ".join(res.capped))
 
 
 def test_rank_deficient_fit_names_the_combination(nominal, plan30):

@@ -81,7 +81,7 @@ def test_klipper_7_points_are_fitted_and_the_capped_parameters_named():
     for n in c.capped:
         p = c.parameter(n)
         assert p.status == CAPPED_STATUS and math.isnan(p.std_error) and p.estimate == p.start
-    note = f"7 rows: fitted 6 of {6 + len(c.capped)} identifiable parameters; not fitted for want of rows: " \
+    note = f"7 rows: fitted 6 of the {6 + len(c.capped)} parameters more rows would fit; not fitted for want of rows: " \
         + ", ".join(c.capped)
     assert c.capped_note == note and note in c.summary()
     d = c.to_dict()
@@ -142,17 +142,16 @@ def test_too_few_rows_even_for_the_capped_choice_is_refused_in_one_line():
     assert "surface_bed_height, surface_bed_tilt_x, surface_bed_tilt_z, one of the robot" in msg
 
 
-def test_rotary_position_rows_are_capped_too():
+def test_too_few_position_rows_are_refused_not_capped():
+    """Capping is for kinds that ask for it (a probe); a capped fit of 3 position rows of
+    paper-table2 was measured worse than no calibration (2.5-6.2 mm RMS model error against the
+    nominal robot's 4.3 mm), so positions and distances keep the one-line refusal."""
     robot = dc.DeltaRobot.paper()
     th = cal.random_poses(robot, 3, np.random.default_rng(0))
     meas = cal.simulate_positions(dc.load_robot("paper-table2"), th, noise_mm=0.001, rng=1).measurements
-    res = cal.calibrate(robot, meas)  # 9 equations: 8 parameters
-    assert len(res.fitted) == 8 and res.dof == 1 and res.capped
-    assert res.capped_note.startswith("3 rows (9 equations): fitted 8 of ")
-    # a single row stays refused (nothing would check a fit through it)
     with pytest.raises(cal.MeasurementError, match="need more than"):
-        cal.calibrate(robot, meas.select([np.array([True, False, False])]))
-
+        cal.calibrate(robot, meas)  # 9 equations for 16 parameters
+    assert not cal.kinds.POSITION.capped_fit and cal.kinds.PROBE.capped_fit
 
 # ---------------------------------------------------------------------------- level bed
 def test_level_bed_holds_the_tilts_and_fits_what_klipper_fits():

@@ -81,12 +81,8 @@ def test_heights_alone_cannot_fit_the_robot(nominal, height):
     with pytest.raises(cal.MeasurementError, match=r"15 parameters to fit need more than 15 equations "
                        r"\(3 per position row, 1 per distance row, 1 per probe row, 1 per height row\): at least "
                        r"6 position rows, or 16 distance rows, or 16 probe rows, or 16 height rows; got 0 "
-                       r"position, 0 distance, 0 probe and 1 height rows = 1 equations"):
-        cal.calibrate(nominal, m.select([np.arange(1)]))
-    # 10 rows: the automatic choice capped at 9 of the 15, the others named
-    res = cal.calibrate(nominal, m)
-    assert len(res.fitted) == 9 and len(res.capped) == 6
-    assert res.capped_note.startswith("10 rows: fitted 9 of 15 identifiable parameters; not fitted for want of rows: ")
+                       r"position, 0 distance, 0 probe and 10 height rows = 10 equations"):
+        cal.calibrate(nominal, m)
     idf = cal.identifiability(nominal, cal.simulate_measurements(height, nominal, cal.random_poses(nominal, 60, 1),
                                                                  noise_mm=0.0).measurements)
     assert idf.rank == 15 and "dd" in idf.base

@@ -169,8 +169,7 @@ def test_bad_rows_fail_and_write_nothing(files, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "data row 3 (line 4): y_mm='nan'" in err
     assert out.read_text() == "keep me" and not (tmp_path / "r.json").exists()
-    # one row (4 are now fitted: the automatic choice capped at 11 of 16, tests/test_calibration.py)
-    _write(tmp_path / "few.csv", head, rows[:1])
+    _write(tmp_path / "few.csv", head, rows[:4])
     assert run("calibrate", "--in", tmp_path / "few.csv", "--out", out) == 1
     assert "at least 6 position rows" in capsys.readouterr().err
     far = [list(r) for r in rows]

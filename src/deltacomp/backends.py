@@ -94,9 +94,10 @@ def skip_numba_blas_probe() -> None:
     in every command on a file above the NumPy threshold). No deltacomp kernel uses BLAS.
 
     Process-wide, so only for a process deltacomp owns: the command line calls it
-    (:func:`deltacomp.cli.main`); in it numba then compiles ``np.dot`` of 1-D arrays without
-    BLAS and refuses ``np.linalg`` in jitted code. SciPy itself imports as usual afterwards, for
-    anyone. Does nothing if numba has started already.
+    (:func:`deltacomp.cli.main`); in it numba then compiles ``np.dot`` of 1-D arrays as its own
+    loop instead of a BLAS call (``np.linalg`` in jitted code still works: it imports SciPy
+    when it is compiled). SciPy itself imports as usual afterwards, for anyone. Does nothing if
+    numba has started already.
     """
     if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
         return

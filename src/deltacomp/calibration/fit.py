@@ -194,14 +194,15 @@ def _structural(robot: DeltaRobot, meas: Measurements, frame: bool, cand: list[s
 
 
 def _capped_note(meas: Measurements, fitted: Sequence[str], capped: Sequence[str]) -> str:
-    """``'7 rows: fitted 6 of 8 identifiable parameters; not fitted for want of rows: dangle_1,
-    dangle_2'`` (the equations too when a row has more than one), or '' when nothing is capped."""
+    """``'7 rows: fitted 6 of the 8 parameters more rows would fit; not fitted for want of rows:
+    dangle_1, dangle_2'`` (the equations too when a row has more than one), or '' when nothing
+    is capped."""
     if not capped:
         return ""
     n = sum(len(b) for b in meas.rows)
     eq = f" ({meas.n_equations} equations)" if meas.n_equations != n else ""
-    return (f"{n} rows{eq}: fitted {len(fitted)} of {len(fitted) + len(capped)} identifiable parameters; "
-            f"not fitted for want of rows: {', '.join(capped)}")
+    return (f"{n} rows{eq}: fitted {len(fitted)} of the {len(fitted) + len(capped)} parameters more "
+            f"rows would fit; not fitted for want of rows: {', '.join(capped)}")
 
 
 def _need_message(p: int, meas: Measurements) -> str:
@@ -310,11 +311,17 @@ def _base_parameters(robot: DeltaRobot, meas: Measurements, model: _Model, full0
     cidx = [all_names.index(n) for n in cand]
     if explicit is not None and len(explicit) >= meas.n_equations:
         raise MeasurementError(_need_message(len(explicit), meas))
+    # only kinds that ask for it (a probe's few triggers, as a firmware fits them) are capped:
+    # a capped fit of a few positions was measured worse than no calibration (3 rows of
+    # paper-table2: 2.5-6.2 mm RMS model error against 4.3 mm for the nominal robot)
+    capping = explicit is None and any(b.kind.capped_fit for b in meas.rows)
     short, reference = False, []
     if explicit is None and meas.n_equations <= len(cand):
         # the data may limit the rank: what the parameters need, from generic poses
         p_struct, reference = _structural(robot, meas, frame, cand, rtol)
         short = meas.n_equations <= p_struct
+        if short and not capping:
+            raise MeasurementError(_need_message(p_struct, meas))
     Jw0 = model.jacobian(full0)
     scale0 = model.position_effect(full0)[cidx]
     keep = _keep_weights(robot, cand)
@@ -330,7 +337,7 @@ def _base_parameters(robot: DeltaRobot, meas: Measurements, model: _Model, full0
         )
     if not idf0.base:
         raise ParameterError(f"no parameter can be identified from {_what(meas)}")
-    if explicit is None and (short or len(idf0.base) >= meas.n_equations):
+    if capping and (short or len(idf0.base) >= meas.n_equations):
         reference = reference if short else idf0.base
         needed = [n for n in reference if n in own]
         fewest = ", ".join(needed + ["one of the robot's parameters"])

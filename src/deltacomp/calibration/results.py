@@ -197,8 +197,8 @@ class CalibrationResult:
         freedom); empty when nothing was capped (always with an explicit ``fit``). Their
         estimates are their start values.
     capped_note : str
-        One line saying so: ``'7 rows: fitted 6 of 8 identifiable parameters; not fitted for
-        want of rows: dangle_1, dangle_2'`` ('' when nothing was capped).
+        One line saying so: ``'7 rows: fitted 6 of the 8 parameters more rows would fit; not
+        fitted for want of rows: dangle_1, dangle_2'`` ('' when nothing was capped).
     """
 
     robot: DeltaRobot

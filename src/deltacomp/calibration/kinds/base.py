@@ -181,6 +181,11 @@ class MeasurementKind:
     #: this kind are present (the largest of the kinds'): a kind whose rows see some directions
     #: only faintly (a flat-surface probe) raises it so that the fit does not wander along them.
     fit_rtol: float = 1e-8
+    #: Whether too few rows of this kind for the automatic parameter choice give a fit of the
+    #: directions they see best (``calibrate``'s capping, ``CalibrationResult.capped``) instead
+    #: of a refusal: a probe's few triggers, as a firmware fits them; not positions or distances
+    #: (a capped fit of a few positions was measured worse than no calibration).
+    capped_fit: bool = False
 
     # ------------------------------------------------------------------ shape
     @property

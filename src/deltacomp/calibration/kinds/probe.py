@@ -144,6 +144,9 @@ class ProbeKind(MeasurementKind):
     # 3e-3 fits 8 and leaves 0.004 mm. 3e-3 was the best of 1e-3, 3e-3 and 1e-2 over the setups
     # of benchmarks/probe_identifiability.py (docs/calibration.md).
     fit_rtol = 3e-3
+    # Klipper's 7 DELTA_CALIBRATE triggers: capped to what they see (with a level bed, the same
+    # height error as Klipper's own fit, benchmarks/bench_linear_probe.py)
+    capped_fit = True
 
     @property
     def n_equations(self) -> int:
