@@ -861,7 +861,11 @@ class PrinterJobResult:
         exact = [d for d in idf.dependencies if d.exact and d.fixed not in capped]
         short = [d for d in exact if len(d.coefficients) <= 4]
         if exact or idf.invisible:
-            text = "cannot identify at all (the readings do not change): " + "; ".join(d.direction for d in short)
+            # capped: too few triggers leave more undetermined than a flat bed can never see
+            head = (f"not determined by these {len(self.readings)} triggers (the readings do not change; "
+                    "more triggers separate some): " if capped else
+                    "cannot identify at all (the readings do not change): ")
+            text = head + "; ".join(d.direction for d in short)
             if len(short) < len(exact):
                 text += (f"{'; and ' if short else ''}{len(exact) - len(short)} longer combination(s) of "
                          + ", ".join(d.fixed for d in exact if d not in short) + " (calibration.json)")

@@ -296,10 +296,13 @@ class CalibrationResult:
         # A parameter left out for want of rows is said above, not as unidentifiable.
         deps = [d for d in idf.dependencies if d.fixed not in self.capped]
         short = [d for d in deps if len(d.coefficients) <= 4]
+        # capped: these rows leave more undetermined than the kind can never see (more rows
+        # separate some), so the dependencies are theirs, not the measurement kind's
+        what = ("not determined by these rows" if self.capped else "not identifiable")
         for d in short:
-            lines.append(f"not identifiable: {d.direction} ({d.acts_as}); {d.fixed} fixed")
+            lines.append(f"{what}: {d.direction} ({d.acts_as}); {d.fixed} fixed")
         if len(short) < len(deps):
-            lines.append(f"not identifiable: {len(deps) - len(short)} more combinations, seen "
+            lines.append(f"{what}: {len(deps) - len(short)} more combinations, seen "
                          f"too faintly (rank tolerance {idf.rtol:g}), fixed at their start: "
                          + ", ".join(d.fixed for d in deps if d not in short) + " (the report has them)")
         for b in idf.invisible[:8]:
