@@ -251,3 +251,13 @@ def test_level_bed_needs_probe_rows(tmp_path, capsys):
     assert run("calibrate", "--in", csv, "--out", out, "--level-bed") == 1
     line = capsys.readouterr().err.strip()
     assert "--level-bed" in line and "probe rows" in line and "\n" not in line and not out.exists()
+
+
+def test_a_capped_report_says_what_these_rows_leave_undetermined():
+    """Directions the few triggers leave open are not called what a probe can never see."""
+    with backend("numpy"):
+        res = run_printer_job(klipper7(), printer(), "klipper")
+    text = "\n".join(res.identifiability_lines())
+    assert res.calibration.capped
+    assert "not determined by these 7 triggers" in text and "cannot identify at all" not in text
+    assert "not determined by these rows" in res.calibration.summary()
