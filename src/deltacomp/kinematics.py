@@ -931,24 +931,9 @@ def conditioning_from_loops(u: NDArray[np.float64], t: NDArray[np.float64]) -> C
 def pose_conditioning(points: ArrayLike, theta: ArrayLike, chains: ChainArrays) -> Conditioning:
     """Conditioning of the poses ``(points, theta)`` of the robot(s) ``chains`` (points must
     match theta)."""
-    u = loop_vectors(points, theta, chains)
-    t = elbow_tangents(theta, chains)
-    un = u / np.linalg.norm(u, axis=-1, keepdims=True)
-    tn = t / np.linalg.norm(t, axis=-1, keepdims=True)
-    parallel = np.abs(np.linalg.det(un))
-    serial = np.min(np.abs(np.einsum("...ik,...ik->...i", un, tn)), axis=-1)
-    JP, Jt = loop_jacobian(points, theta, chains)
-    # dT/dtheta = -J_P^-1 diag(J_theta) = -M^-1 with M = diag(J_theta)^-1 J_P, so its singular
-    # values are the reciprocals of M's; no inverse is formed, and singular poses give inf.
-    safe = np.abs(Jt) > 1e-12 * np.max(np.abs(JP), axis=-1) ** 2
-    M = JP / np.where(safe, Jt, 1.0)[..., None]
-    M = np.where(np.isfinite(M), M, 0.0)
-    sv = np.linalg.svd(M, compute_uv=False)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        smax = np.where(safe.all(-1), 1.0 / sv[..., -1], np.inf)
-        smin = np.where(safe.all(-1), 1.0 / sv[..., 0], 0.0)
-        cond = np.where(safe.all(-1) & (sv[..., -1] > 0), sv[..., 0] / sv[..., -1], np.inf)
-    return Conditioning(cond=cond, sigma_min=smin, sigma_max=smax, parallel=parallel, serial=serial)
+    # the rotary Delta's loops and elbow tangents; loop_jacobian is 2 u and -2 u . t, so the
+    # family-generic form gives the same bits (and computes the loop vectors once, not twice)
+    return conditioning_from_loops(loop_vectors(points, theta, chains), elbow_tangents(theta, chains))
 
 
 #: Default of ``--max-amplification`` (mm of tool per mm of driven-arm error): poses above it

@@ -110,6 +110,23 @@ def _refuse_options(args: argparse.Namespace, names: tuple[str, ...], family: st
             raise DeltaCompError(f"{name}: only for {family} Deltas; {what}")
 
 
+def _write_and_report(args: argparse.Namespace, fw, robot, model, settings, text: str):
+    """What ``fw`` cannot hold of ``robot`` and the remaining error of its ``model`` over the
+    workspace grid (computed before anything is written), then ``text`` written to ``--out`` and
+    both reported on stderr; returns ``(grid, remaining error)``."""
+    from ..firmware import remaining_error, unrepresentable, workspace_points
+    from ..io import atomic_write_text
+
+    lost = unrepresentable(args.firmware, robot, settings)
+    grid = workspace_points(robot)
+    err = remaining_error(robot, model, grid)
+    atomic_write_text(args.out, text)
+    where = "" if args.out == "-" else f" to {args.out}"
+    print(f"wrote the {fw.title} configuration{where}", file=sys.stderr)
+    _report(fw, lost, err)
+    return grid, err
+
+
 def _report(fw, lost, err) -> None:
     if lost:
         print(f"{fw.title} cannot hold {len(lost)} parameter(s) of this robot:", file=sys.stderr)
@@ -122,9 +139,7 @@ def _report(fw, lost, err) -> None:
 
 def run_export_linear(args: argparse.Namespace, robot) -> int:
     from ..exceptions import DeltaCompError
-    from ..firmware import (LinearExportSettings, export_config, firmware_robot, get_firmware,
-                            remaining_error, unrepresentable, workspace_points)
-    from ..io import atomic_write_text
+    from ..firmware import LinearExportSettings, export_config, firmware_robot, get_firmware
 
     _refuse_options(args, ("--bed-depth-mm", "--home-theta-deg"), "rotary",
                     f"{args.robot} is a linear Delta")
@@ -138,13 +153,7 @@ def run_export_linear(args: argparse.Namespace, robot) -> int:
     # the bed limit is not kinematics (Marlin's and RRF's lines hold none): every firmware is
     # compared over the same points
     model = dataclasses.replace(model, min_z=robot.min_z)
-    lost = unrepresentable(args.firmware, robot, settings)
-    grid = workspace_points(robot)
-    err = remaining_error(robot, model, grid)
-    atomic_write_text(args.out, text)
-    where = "" if args.out == "-" else f" to {args.out}"
-    print(f"wrote the {fw.title} configuration{where}", file=sys.stderr)
-    _report(fw, lost, err)
+    _, err = _write_and_report(args, fw, robot, model, settings, text)
     print("the firmware's frame is the printer frame (Z up, origin at the bed centre): a linear "
           "robot file's default [frame]", file=sys.stderr)
     if err.max_mm > 1e-6:
@@ -156,9 +165,7 @@ def run_export_linear(args: argparse.Namespace, robot) -> int:
 
 def run_export(args: argparse.Namespace) -> int:
     from ..backends import select
-    from ..firmware import (bed_depth_of, family_of, firmware_robot, fmt, get_firmware,
-                            remaining_error, unrepresentable, workspace_points)
-    from ..io import atomic_write_text
+    from ..firmware import bed_depth_of, family_of, firmware_robot, fmt, get_firmware
     from ..exceptions import DeltaCompError
 
     select("numpy")  # a few hundred points: faster than loading the kernels
@@ -175,13 +182,7 @@ def run_export(args: argparse.Namespace) -> int:
     fw = get_firmware(args.firmware)
     text = fw.export(robot, settings)  # everything computed before anything is written
     model = firmware_robot(args.firmware, robot, settings)
-    lost = unrepresentable(args.firmware, robot, settings)
-    grid = workspace_points(robot)
-    err = remaining_error(robot, model, grid)
-    atomic_write_text(args.out, text)
-    where = "" if args.out == "-" else f" to {args.out}"
-    print(f"wrote the {fw.title} configuration{where}", file=sys.stderr)
-    _report(fw, lost, err)
+    grid, err = _write_and_report(args, fw, robot, model, settings, text)
     z0 = bed_depth_of(robot, settings) if fw.lowered_origin else 0.0
     below = int((grid[:, 1] + z0 < 0).sum()) if fw.lowered_origin else 0
     if below:
