@@ -186,28 +186,26 @@ def _bad_line(source: str, line: int, raw: str, expected: str) -> InputFileError
     return InputFileError(f"{source}: line {line}: cannot read {raw.strip()[:120]!r}; expected {expected}")
 
 
-def _parse_klipper(lines: list[str], source: str):
+def _parse_marked(lines: list[str], source: str, mark, pattern, expected: str, axes: str):
+    """``(line, [x, y, z])`` of every line ``mark`` finds; such a line that ``pattern`` (three
+    number groups) does not read is refused, naming ``expected``."""
     out = []
     for n, raw in enumerate(lines, 1):
-        if not _KLIPPER_MARK.search(raw):
+        if not mark.search(raw):
             continue
-        m = _KLIPPER.search(raw)
+        m = pattern.search(raw)
         if not m:
-            raise _bad_line(source, n, raw, "Klipper's 'probe at X,Y is z=Z'")
-        out.append((n, [_number(m.group(k + 1), source, n, a, raw) for k, a in enumerate("xyz")]))
+            raise _bad_line(source, n, raw, expected)
+        out.append((n, [_number(m.group(k + 1), source, n, a, raw) for k, a in enumerate(axes)]))
     return out
+
+
+def _parse_klipper(lines: list[str], source: str):
+    return _parse_marked(lines, source, _KLIPPER_MARK, _KLIPPER, "Klipper's 'probe at X,Y is z=Z'", "xyz")
 
 
 def _parse_marlin(lines: list[str], source: str):
-    out = []
-    for n, raw in enumerate(lines, 1):
-        if not _MARLIN_MARK.search(raw):
-            continue
-        m = _MARLIN.search(raw)
-        if not m:
-            raise _bad_line(source, n, raw, "Marlin's 'Bed X: x Y: y Z: z'")
-        out.append((n, [_number(m.group(k + 1), source, n, a, raw) for k, a in enumerate("XYZ")]))
-    return out
+    return _parse_marked(lines, source, _MARLIN_MARK, _MARLIN, "Marlin's 'Bed X: x Y: y Z: z'", "XYZ")
 
 
 def _parse_rrf(lines: list[str], source: str, offset: ProbeOffset):
