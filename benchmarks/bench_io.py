@@ -14,6 +14,11 @@ csv-module      the whole-file path every command used so far: ``io.read_csv`` +
                 + ``io.columns_from_arrays`` + ``io.write_csv`` (Python ``csv`` and ``repr``)
 streaming       ``io.read_chunks`` + ``io.ChunkWriter`` (pyarrow.csv, default chunks of 2**16 rows)
 streaming-pq    the same from and to ``.parquet``
+read            ``io.read_chunks`` alone (the reading the point-file commands do)
+read-arrow-mt   the same with Arrow's own threads on each block (``use_threads=True``, what
+                the reader did before it parsed each block on one thread)
+
+``--cases read,read-arrow-mt,cat`` runs only those (``csv-module`` takes ~30 s a run).
 
 Reported: wall seconds (median of ``--repeat``), rows/s, peak RSS, and the ratios against
 ``cat`` and against ``csv-module`` measured in the same run; the machine is named.
@@ -32,6 +37,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import machine
+
 CASES = {
     "cat": None,
     "csv-module": """
@@ -44,15 +51,23 @@ io.write_csv(OUT, cols, rows)
 """,
     "streaming": """
 from deltacomp import io
-from _machine import machine
 XYZ = ["x_mm", "y_mm", "z_mm"]
 with io.read_chunks(IN, XYZ) as r, io.ChunkWriter(OUT, r.columns) as w:
     for c in r:
         w.write(c.passthrough(drop=XYZ) | dict(zip(XYZ, (c.floats * 2.0).T)))
 """,
+    "read": """
+from deltacomp import io
+with io.read_chunks(IN, ["x_mm", "y_mm", "z_mm"]) as r:
+    for c in r:
+        pass
+""",
 }
-
-
+CASES["read-arrow-mt"] = """
+import pyarrow.csv as pcsv
+_options = pcsv.ReadOptions
+pcsv.ReadOptions = lambda **kw: _options(**{**kw, "use_threads": True})
+""" + CASES["read"]
 
 
 def make_input(path: Path, rows: int, seed: int = 0) -> None:
@@ -69,8 +84,9 @@ def make_input(path: Path, rows: int, seed: int = 0) -> None:
             fh.write("\n".join(",".join(map(repr, r)) for r in block.tolist()) + "\n")
 
 
-def run_case(name: str, inp: Path, out: Path) -> tuple[float, int]:
-    """(wall seconds, peak RSS bytes) of one case in a fresh process."""
+def run_case(name: str, inp: Path, out: Path) -> tuple[float, int, float]:
+    """(wall seconds, peak RSS bytes, CPU seconds: user + system, all threads) of one case in a
+    fresh process."""
     if name == "cat":
         cmd = ["sh", "-c", f'cat "{inp}" > /dev/null']
     else:
@@ -82,7 +98,7 @@ def run_case(name: str, inp: Path, out: Path) -> tuple[float, int]:
     wall = time.perf_counter() - t0
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"{name}: failed with status {status}")
-    return wall, usage.ru_maxrss * 1024  # Linux: kilobytes
+    return wall, usage.ru_maxrss * 1024, usage.ru_utime + usage.ru_stime  # Linux: kilobytes
 
 
 def python_startup() -> float:
@@ -137,6 +153,7 @@ def main() -> None:
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
     ap.add_argument("--parsers", action="store_true", help="also compare the three CSV parsers")
     ap.add_argument("--no-parquet", action="store_true")
+    ap.add_argument("--cases", help="comma separated cases (default: all; cat is always run)")
     ap.add_argument("--make-input", metavar="FILE", help=argparse.SUPPRESS)
     args = ap.parse_args()
     rows = int(args.rows)
@@ -152,8 +169,9 @@ def main() -> None:
                        check=True)
         size = inp.stat().st_size
         print(f"input: {rows:,} rows x 6 columns, {size / 1e6:.1f} MB")
-        cases = list(CASES)
-        if not args.no_parquet:
+        cases = list(CASES) if not args.cases else ["cat"] + [
+            c for c in args.cases.split(",") if c and c != "cat"]
+        if not args.no_parquet and not args.cases:
             pq_in = d / "in.parquet"
             subprocess.run([sys.executable, "-c", f"IN = {str(inp)!r}\nOUT = {str(pq_in)!r}\n"
                             + CASES["streaming"]], check=True)
@@ -167,14 +185,18 @@ def main() -> None:
             runs = [run_case(name, src, out) for _ in range(args.repeat)]
             wall = statistics.median(r[0] for r in runs)
             rss = max(r[1] for r in runs)
-            results[name] = {"wall_s": wall, "rows_per_s": rows / wall, "peak_rss_mb": rss / 2**20}
-        base_cat, base_csv = results["cat"]["wall_s"], results["csv-module"]["wall_s"]
+            cpu = statistics.median(r[2] for r in runs)
+            results[name] = {"wall_s": wall, "cpu_s": cpu, "rows_per_s": rows / wall,
+                             "peak_rss_mb": rss / 2**20}
+        base_cat = results["cat"]["wall_s"]
+        base_csv = results["csv-module"]["wall_s"] if "csv-module" in results else float("nan")
         print(f"python start + import deltacomp.io: {startup:.2f} s (in every case but cat)")
-        print(f"{'case':<14}{'wall s':>9}{'rows/s':>14}{'peak RSS MB':>13}{'x cat':>9}{'csv-module / case':>19}")
+        print(f"{'case':<14}{'wall s':>9}{'CPU s':>8}{'rows/s':>14}{'peak RSS MB':>13}{'x cat':>9}"
+              f"{'csv-module / case':>19}")
         for name, r in results.items():
             r["ratio_to_cat"] = r["wall_s"] / base_cat
             r["speedup_vs_csv_module"] = base_csv / r["wall_s"]
-            print(f"{name:<14}{r['wall_s']:>9.2f}{r['rows_per_s']:>14,.0f}{r['peak_rss_mb']:>13.0f}"
+            print(f"{name:<14}{r['wall_s']:>9.2f}{r['cpu_s']:>8.2f}{r['rows_per_s']:>14,.0f}{r['peak_rss_mb']:>13.0f}"
                   f"{r['ratio_to_cat']:>9.1f}{r['speedup_vs_csv_module']:>19.1f}")
         extra = {}
         if args.parsers:
