@@ -90,8 +90,9 @@ def _in_numba_blas_probe() -> bool:
 def skip_numba_blas_probe() -> None:
     """Spare this process numba's BLAS probe: on its first compile or cache load, numba imports
     ``scipy.linalg`` only to learn whether ``np.dot`` and ``np.linalg`` can use BLAS in jitted
-    code (measured on the 2-core Xeon VM: about 0.2 s of the 0.3 s its first kernel call takes,
-    in every command on a file above the NumPy threshold). No deltacomp kernel uses BLAS.
+    code (measured on the 2-core Xeon VM: the first kernel call 0.34-0.44 s with the probe,
+    0.20-0.25 s without, docs/performance.md; paid by every command on a file above the NumPy
+    threshold). No deltacomp kernel uses BLAS.
 
     Process-wide, so only for a process deltacomp owns: the command line calls it
     (:func:`deltacomp.cli.main`); in it numba then compiles ``np.dot`` of 1-D arrays as its own
