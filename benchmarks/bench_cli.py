@@ -233,6 +233,7 @@ def main() -> None:
     names = [c for c in a.commands.split(",") if c]
     tmp = tempfile.TemporaryDirectory(dir=a.dir) if a.dir is None or Path(a.dir).exists() else None
     d = Path(tmp.name if tmp else a.dir)
+    d.mkdir(parents=True, exist_ok=True)  # a --dir that does not exist yet is made and kept
     print(f"machine: {machine()}")
     print(f"python {platform.python_version()}, numpy {np.__version__}")
     # warm the numba cache (the kernels compile once, then load from the cache)

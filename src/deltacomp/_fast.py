@@ -1611,35 +1611,34 @@ def paper_coefficients(theta, theta2, theta3, table):
 
 
 # --------------------------------------------------------------------------- amplification bound
+@njit(inline="always", **_OPTS)
+def _unit_arm(x, y, z, th, Q, q):
+    """The unit vector from chain ``q``'s elbow centre at actual arm angle ``th`` to the tool."""
+    sx, sy, sz = _elbow_cs(math.cos(th), math.sin(th), Q[q], Q[q + 1], Q[q + 2], Q[q + 3], Q[q + 6])
+    ux, uy, uz = x - sx, y - sy, z - sz
+    r = 1.0 / math.sqrt(ux * ux + uy * uy + uz * uz)
+    return ux * r, uy * r, uz * r
+
+
 @njit(**_OPTS)
 def _amp_bound_run(P, TH, Q, out):
     # one robot (Q: 3 chain rows of NPAR), rows of P and TH (n, 3) C-ordered; libm's sin/cos
-    # (exact for every angle): this is a threshold test, not a hot polynomial path
+    # (exact for every angle): this is a threshold test, not a hot polynomial path. Scalars
+    # only: a 9-element scratch array per row (the earlier form) cost 69 ns a row against 39
+    # (16,384 rows of the paper robot, /tmp scratch timing, 2026-12-16)
     n = out.shape[0]
     for k in range(n):
         x, y, z = P[3 * k], P[3 * k + 1], P[3 * k + 2]
-        u = np.empty(9)
-        for i in range(3):
-            q = i * NPAR
-            th = TH[3 * k + i] + Q[q + 5]
-            ct, st = math.cos(th), math.sin(th)
-            sx, sy, sz = _elbow_cs(ct, st, Q[q], Q[q + 1], Q[q + 2], Q[q + 3], Q[q + 6])
-            ux, uy, uz = x - sx, y - sy, z - sz
-            norm = math.sqrt(ux * ux + uy * uy + uz * uz)
-            u[3 * i], u[3 * i + 1], u[3 * i + 2] = ux / norm, uy / norm, uz / norm
-        # C's columns: the cross products of U's rows (C = adj U up to transposition)
-        c0x = u[4] * u[8] - u[5] * u[7]
-        c0y = u[5] * u[6] - u[3] * u[8]
-        c0z = u[3] * u[7] - u[4] * u[6]
-        c1x = u[7] * u[2] - u[8] * u[1]
-        c1y = u[8] * u[0] - u[6] * u[2]
-        c1z = u[6] * u[1] - u[7] * u[0]
-        c2x = u[1] * u[5] - u[2] * u[4]
-        c2y = u[2] * u[3] - u[0] * u[5]
-        c2z = u[0] * u[4] - u[1] * u[3]
+        ax, ay, az = _unit_arm(x, y, z, TH[3 * k] + Q[5], Q, 0)
+        bx, by, bz = _unit_arm(x, y, z, TH[3 * k + 1] + Q[NPAR + 5], Q, NPAR)
+        cx, cy, cz = _unit_arm(x, y, z, TH[3 * k + 2] + Q[2 * NPAR + 5], Q, 2 * NPAR)
+        # C's columns: the cross products of U's rows a, b, c (C = adj U up to transposition)
+        c0x, c0y, c0z = by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx
+        c1x, c1y, c1z = cy * az - cz * ay, cz * ax - cx * az, cx * ay - cy * ax
+        c2x, c2y, c2z = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
         fro = math.sqrt(c0x * c0x + c0y * c0y + c0z * c0z + c1x * c1x + c1y * c1y + c1z * c1z
                         + c2x * c2x + c2y * c2y + c2z * c2z)
-        det = abs(u[0] * c0x + u[1] * c0y + u[2] * c0z)
+        det = abs(ax * c0x + ay * c0y + az * c0z)
         out[k] = fro / det
 
 

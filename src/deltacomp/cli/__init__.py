@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import contextvars
 import sys
-from typing import Sequence
+from typing import NoReturn, Sequence
 
 from ..exceptions import DeltaCompError
 
@@ -107,3 +107,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"deltacomp {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def run() -> NoReturn:
+    """The ``deltacomp`` console script (and ``python -m deltacomp``): :func:`main`, then the
+    process ends without the interpreter's teardown.
+
+    The teardown frees every object one by one (garbage collection over numba's and LLVM's
+    many objects), work that ending the process does at once: 0.17-0.27 s of a 0.6-0.9 s call
+    that loaded the kernels (``python benchmarks/bench_cli.py --exit``). What the teardown does
+    that matters still happens, in order: the ``atexit`` handlers (temporary folders,
+    ``concurrent.futures``' and Dask's shutdowns), then standard output and error are flushed;
+    output files are complete and renamed before :func:`main` returns. A flush that fails
+    (a closed pipe) exits 120, as Python itself does."""
+    import atexit
+    import os
+    import threading
+
+    rc = main()
+    # the interpreter's own order: threading's hooks (non-daemon threads joined), then atexit
+    shutdown = getattr(threading, "_shutdown", None)
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)
+    if shutdown is None or run_exitfuncs is None:  # not CPython: the usual exit
+        sys.exit(rc)
+    shutdown()
+    run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            if stream is not None:
+                stream.flush()
+        except (OSError, ValueError):
+            rc = rc or 120
+    os._exit(rc)

@@ -393,19 +393,27 @@ def rows_amplification(robot: DeltaRobot, pts: NDArray, theta: NDArray, ok: NDAr
     ~4 us a row: most of ``ik``'s time on a large file). The bound is ``|C|_F / det U``, the
     Frobenius norm bounding the largest singular value of ``C = adj U`` (see
     :func:`deltacomp.kinematics.pose_amplification`)."""
-    out = np.full(len(pts), np.nan)
-    if not ok.any():
-        return out
     fam = robot.family
+    every = ok.all()
+    if not every and not ok.any():
+        return np.full(len(pts), np.nan)
     if exact_above is not None:
-        bound = np.full(len(pts), np.nan)
-        bound[ok] = _amplification_bound(pts[ok], theta[ok], robot.chains(), fam)
+        if every:  # the common chunk: no masked copies
+            bound = _amplification_bound(pts, theta, robot.chains(), fam)
+        else:
+            bound = np.full(len(pts), np.nan)
+            bound[ok] = _amplification_bound(pts[ok], theta[ok], robot.chains(), fam)
         # a margin for the rounding of the bound and of the SVD; NaN/inf bounds: exact
-        sure = ok & (bound <= exact_above * (1.0 - 1e-9))
+        sure = bound <= exact_above * (1.0 - 1e-9)  # False where NaN (rows not ok)
+        if every and sure.all():
+            return bound
+        out = np.full(len(pts), np.nan)
         out[sure] = bound[sure]
         ok = ok & ~sure
         if not ok.any():
             return out
+    else:
+        out = np.full(len(pts), np.nan)
     if fam is ROTARY:
         out[ok] = pose_amplification(pts[ok], theta[ok], robot.chains()).length
     else:  # the family's loops (a linear Delta: mm of rod error per mm)

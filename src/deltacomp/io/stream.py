@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import io
 import queue
-import re
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,9 +67,10 @@ DEFAULT_CHUNK_ROWS = 1 << 16
 CSV_BLOCK_BYTES = 4 * READ_BLOCK_BYTES
 
 
-#: Byte pairs after which a line may be a comment or a blank row (checked one by one).
-_SUSPECT = re.compile(rb'\n[#\n\r \t,"]')
-_SUSPECT_FIRST = (b"#", b"\n", b"\r", b" ", b"\t", b",", b'"')
+#: The first bytes of a line that may be a comment or a blank row (checked one by one).
+_SUSPECT_FIRST = b'#\n\r \t,"'
+_SUSPECT_BYTE = np.zeros(256, dtype=bool)
+_SUSPECT_BYTE[np.frombuffer(_SUSPECT_FIRST, dtype=np.uint8)] = True
 
 
 def is_parquet(path: str | Path) -> bool:
@@ -359,24 +359,23 @@ class ChunkReader:
             self._pending = data[cut:]
             return data[:cut]
 
-    def _parse(self, lines: bytes, first_line: int, n_nl: int) -> tuple[Any, NDArray[np.int64]]:
-        """The rows of whole ``lines`` (holding ``n_nl`` newlines) as an Arrow table of strings
-        and their line numbers."""
+    def _parse(self, lines: bytes, first_line: int, a: NDArray[np.uint8],
+               nl: NDArray[np.intp]) -> tuple[Any, NDArray[np.int64]]:
+        """The rows of whole ``lines`` (their bytes ``a``, the newlines at ``nl``) as an Arrow
+        table of strings and their line numbers."""
         names = [f"c{i}" for i in range(len(self.columns))]
-        if _SUSPECT.search(lines) is None and lines[:1] not in _SUSPECT_FIRST:
-            # fast path (a few memchr-speed scans): no line may be a comment or a blank row
-            n_lines = n_nl + (0 if lines.endswith(b"\n") else 1)
-            return self._arrow(lines, first_line + np.arange(n_lines, dtype=np.int64), names)
-        a = np.frombuffer(lines, dtype=np.uint8)
-        nl = np.flatnonzero(a == 10)
         n_lines = nl.size + (0 if lines.endswith(b"\n") else 1)
+        after = nl[: n_lines - 1] + 1  # each line's first byte but the first line's
+        if not _SUSPECT_BYTE[a[:1]].any() and not _SUSPECT_BYTE[a[after]].any():
+            # fast path: no line may be a comment or a blank row
+            return self._arrow(lines, first_line + np.arange(n_lines, dtype=np.int64), names)
         starts = np.empty(n_lines, dtype=np.int64)
         starts[0] = 0
         starts[1:] = nl[: n_lines - 1] + 1
         ends = np.append(nl, len(lines))[:n_lines]  # end of each line's content (its newline)
         first = np.where(ends > starts, a[np.minimum(starts, len(lines) - 1)], 10)
         # lines that may be a comment or a blank row; the rest are data for sure
-        suspect = np.isin(first, np.frombuffer(b'#\n\r \t,"', dtype=np.uint8))
+        suspect = _SUSPECT_BYTE[first]
         keep = np.ones(n_lines, dtype=bool)
         for k in np.flatnonzero(suspect):
             text = self._decode(lines[starts[k]:ends[k]], first_line + int(k))
@@ -464,9 +463,13 @@ class ChunkReader:
             if lines is None:
                 return
             first = self._line
-            n_nl = lines.count(b"\n")  # once per block (a pass over its bytes)
-            self._line += n_nl
-            table, line_numbers = self._parse(lines, first, n_nl)
+            # the newlines, once per block: NumPy's compare releases the GIL and is 2-3x
+            # lines.count plus a regular expression for the suspect lines (4 MiB blocks of
+            # bench_cli's points: 2.5-2.7 ms against 4.6-7.3 ms)
+            a = np.frombuffer(lines, dtype=np.uint8)
+            nl = np.flatnonzero(a == 10)
+            self._line += nl.size
+            table, line_numbers = self._parse(lines, first, a, nl)
             self._rows_parsed += table.num_rows
             if table.num_rows:
                 yield table, line_numbers
