@@ -124,3 +124,33 @@ def test_a_float64_point_takes_the_entry_point(robot, monkeypatch):
                             lambda *a: pytest.fail("general path taken"))
         assert robot.inverse(p).tobytes() == want.tobytes()
         assert robot.inverse(np.array(p.tolist())).tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 4, 6])
+def test_a_one_dimensional_array_of_another_length_is_refused_by_the_fast_path(robot, n):
+    p = _points(1, spread=0.1)[0]
+    with dc.backend("numba"):
+        robot.inverse(p)  # fills the entry point: the calls below go through it
+        bad = np.resize(p, n)
+        with pytest.raises(dc.ShapeError, match=rf"got \({n},\)"):
+            robot.inverse(bad)
+        assert bad.tolist() == np.resize(p, n).tolist()  # the input is never written
+
+
+@pytest.mark.parametrize("how", ["pickle", "copy", "deepcopy"])
+def test_pickled_and_copied_robots_leave_the_cache_behind(robot, how):
+    import copy
+    import pickle
+
+    p = _points(1, spread=0.1)[0]
+    with dc.backend("numba"):
+        want = robot.inverse(p)
+        robot.inverse(p)  # the entry point and the table's address are cached on the robot
+        assert "_kernel_table_address" in robot.__dict__
+        other = {"pickle": lambda r: pickle.loads(pickle.dumps(r)), "copy": copy.copy,
+                 "deepcopy": copy.deepcopy}[how](robot)
+        # only the fields travel: an address is valid in its own process and for its own table
+        assert not any(k.startswith("_") for k in other.__dict__)
+        assert other == robot
+        assert other.inverse(p).tobytes() == want.tobytes()
+        assert other._kernel_table_address == other._kernel_table.ctypes.data

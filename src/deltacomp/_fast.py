@@ -38,7 +38,8 @@ from concurrent.futures import ThreadPoolExecutor
 from fractions import Fraction
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+from numba.extending import intrinsic
 
 __all__ = [
     "NPAR",
@@ -94,6 +95,9 @@ _KREC = 3 * N_PARAMS  # one K record: 3 rows of N_PARAMS columns (Python side on
 CHAIN_CODES_MASK = 511
 SINGULAR_FLAG = 512
 OTHER_MODE_FLAGS = 4 + (4 << 3) + (4 << 6)
+#: What :func:`inverse_point_at` returns for an array that is not of length 3 (above the packed
+#: reason codes and SINGULAR_FLAG).
+NOT_A_POINT = 1 << 10
 PARALLEL_MIN = 4096  # smaller batches run on one thread (thread start-up costs ~10 us)
 
 _OPTS = dict(cache=True, error_model="numpy", boundscheck=False, nogil=True)
@@ -908,36 +912,53 @@ def inverse_point_vec(p, Q, sign, out):
     return _inverse_point_xyz(p[0], p[1], p[2], Q, sign, out)
 
 
+@intrinsic
+def _float64_pointer(typingctx, address):
+    """The ``float64 *`` at the integer ``address`` (what ``ndarray.ctypes.data`` gives)."""
+    sig = types.CPointer(types.float64)(address)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+
+    return sig, codegen
+
+
 @njit(**_OPTS)
-def inverse_point_inplace(Q, sign, pt):
-    """:func:`inverse_point_vec` in place: ``pt (3,)`` holds the point (mm) on entry and the
-    commanded angles (rad) on return. ``DeltaRobot.inverse`` calls its compiled entry point
-    (:func:`inverse_point_entry`) on a copy of the caller's point: one array fewer to unbox
-    than ``inverse_point_vec`` (measured ~35 ns of a ~700 ns call)."""
-    return _inverse_point_xyz(pt[0], pt[1], pt[2], Q, sign, pt)
+def inverse_point_at(q_address, pt):
+    """:func:`inverse_point_vec` in place (``pt (3,)`` holds the point, mm, on entry and the
+    commanded angles, rad, on return) with the robot's flat table (``3 * NPAR`` float64) given
+    by its address (an integer is cheaper to pass than an array), on the outward branch (the
+    default; one argument fewer). ``DeltaRobot.inverse``
+    calls its compiled entry point (:func:`inverse_point_entry`) with the address of its own
+    table (valid while the robot lives; never pickled or copied, see
+    ``DeltaRobot.__getstate__``) on a copy of the caller's point."""
+    if pt.shape[0] != 3:  # the caller checked only ndim == 1: the general path names it
+        return NOT_A_POINT
+    Q = carray(_float64_pointer(q_address), (3 * NPAR,))
+    return _inverse_point_xyz(pt[0], pt[1], pt[2], Q, -1.0, pt)  # the outward branch
 
 
 _VEC_SIG = None
 
 
 def inverse_point_entry():
-    """The compiled entry point of :func:`inverse_point_inplace` for ``(float64[::1] Q (3 *
-    NPAR,), float64 sign, float64[::1] pt (3,))``, compiled (or loaded from the cache) on first
-    use.
+    """The compiled entry point of :func:`inverse_point_at` for ``(int64 q_address,
+    float64[::1] pt (3,))``, compiled (or loaded from the cache) on first use.
 
-    Calling it skips numba's type dispatch (measured on the 2-core Xeon VM: 0.38 us against
-    0.71 us through the dispatcher, for a kernel whose own work is about 0.18 us). It checks
-    nothing: the caller passes exactly those types (the robot's own flat table; a C-contiguous
-    native float64 copy of shape (3,), e.g. ``p.copy()`` of a checked ``p``).
+    Calling it skips numba's type dispatch (0.38 us against 0.71 us through the dispatcher
+    when the table was an array, for a kernel whose own work is about 0.18 us; the address
+    instead of the array and no sign argument: 0.51-0.54x -> 0.48-0.49x a hand-written scalar
+    inverse, ``benchmarks/bench_single.py``). It checks
+    nothing but the length of ``pt`` (:data:`NOT_A_POINT` if it is not 3): the caller passes
+    exactly those types (the address of a live robot's flat table; a C-contiguous native
+    float64 1-D array, e.g. ``p.copy()`` of a ``p`` whose type, dtype and ndim it checked).
     """
     global _VEC_SIG
-    from numba import types
 
     if _VEC_SIG is None:
-        f64 = types.float64
-        _VEC_SIG = (types.Array(f64, 1, "C"), f64, types.Array(f64, 1, "C"))
-        inverse_point_inplace.compile(_VEC_SIG)
-    return inverse_point_inplace.overloads[_VEC_SIG].entry_point
+        _VEC_SIG = (types.int64, types.Array(types.float64, 1, "C"))
+        inverse_point_at.compile(_VEC_SIG)
+    return inverse_point_at.overloads[_VEC_SIG].entry_point
 
 
 @njit(**_OPTS)

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, make_dataclass, replace
+from dataclasses import dataclass, field, fields, make_dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -53,7 +53,6 @@ from .parameters import PLUGINS_ENV, REGISTRY
 # The one-point inverse's names (see DeltaRobot.inverse): bound once, looked up as globals.
 _NDARRAY = np.ndarray
 _F64 = _kin.F64
-_SHAPE3 = (3,)
 _OUTWARD = "outward"
 _RAISE = "raise"
 _POINT_INVERSE = _kin._backends.POINT_INVERSE  # emptied, never replaced
@@ -506,6 +505,17 @@ class DeltaRobot(RobotFileMixin):
         return param_table(self.chains()).reshape(-1)
 
     @cached_property
+    def _kernel_table_address(self) -> int:
+        """The address of :attr:`_kernel_table`'s data (the one-point entry takes it): valid
+        while this robot lives, which holds the table; :meth:`__getstate__` leaves it out."""
+        return self._kernel_table.ctypes.data
+
+    def __getstate__(self) -> dict[str, Any]:
+        # only the fields: the cached arrays are rebuilt on use, and the kernel table's address
+        # means nothing in another process, or in a copy (whose table is another array)
+        return {f.name: self.__dict__[f.name] for f in fields(self)}
+
+    @cached_property
     def _nominal_kernel_table(self) -> np.ndarray:
         """The same for the nominal robot (what a compensated command is the inverse of)."""
         return param_table(self.chains(nominal=True)).reshape(-1)
@@ -530,16 +540,18 @@ class DeltaRobot(RobotFileMixin):
         """
         # One point, the defaults, a native float64 array of shape (3,): straight to the compiled
         # entry point (no type dispatch, no conversion). Every name here is a module global
-        # bound once and the keywords are compared by identity (a caller's equal but distinct
-        # string takes the general path, with the same result): 736 -> 656 ns a call, about
-        # 0.5x a hand-written scalar `math` inverse (benchmarks/bench_single.py). Anything else,
-        # or an unreachable point (named by the general path), takes robot_inverse.
-        if (points.__class__ is _NDARRAY and points.dtype is _F64 and points.shape == _SHAPE3
+        # bound once, the keywords are compared by identity (a caller's equal but distinct
+        # string takes the general path, with the same result), the table goes by its address
+        # (an array fewer to unbox), the length is checked by the kernel: 736 -> ~630 ns a call
+        # (benchmarks/bench_single.py). Anything else (a length other than 3 included), or an
+        # unreachable point (named by the general path), takes robot_inverse.
+        if (points.__class__ is _NDARRAY and points.dtype is _F64 and points.ndim == 1
                 and branch is _OUTWARD and unreachable is _RAISE):
             entry = _POINT_INVERSE.get(_scoped_backend())  # None: the NumPy path
             if entry is not None:
                 out = points.copy()  # C-contiguous; the kernel replaces the point by the angles
-                if not entry(self._kernel_table, -1.0, out):
+                # (and returns NOT_A_POINT, untouched, unless it has 3 elements)
+                if not entry(self._kernel_table_address, out):
                     return out
         return _kin.robot_inverse(self, points, branch, unreachable)
 
