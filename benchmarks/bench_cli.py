@@ -20,7 +20,8 @@ compensate  ``deltacomp compensate --predictor exact --in P --out C``
 and, in the same run, ``cat P > /dev/null`` (the floor: reading the bytes) and ``cat P > copy``
 (reading and writing them). The numba cache is
 warmed first (one run of each command on 200,000 rows, above the CLI's NumPy threshold).
-Reported: wall s, rows/s, peak RSS MB, the ratio of each wall time to cat's, the machine and
+Each output replaces the previous run's (as a user re-running a command; ``--fresh-out``
+removes it first, a new file). Reported: wall s, rows/s, peak RSS MB, the ratio of each wall time to cat's, the machine and
 the load average (``os.getloadavg``).
 
 ``--compare SRC`` runs every command ``--repeat`` times alternating between the package under
@@ -97,9 +98,16 @@ def make_points(path: Path, rows: int, seed: int = 0) -> None:
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 
+#: ``--fresh-out``: each command's output is removed before it runs (a new file) instead of
+#: being replaced (the default, as a user re-running a command does)
+FRESH_OUT = [False]
+
+
 def timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
     """``(wall s, peak RSS MB)`` of ``cmd`` under /usr/bin/time -v."""
     env = env or dict(os.environ, PYTHONPATH=SRC)
+    if FRESH_OUT[0] and "--out" in cmd:
+        Path(cmd[cmd.index("--out") + 1]).unlink(missing_ok=True)
     t0 = time.perf_counter()
     r = subprocess.run(["/usr/bin/time", "-v", *cmd], capture_output=True, text=True, env=env)
     # wall by the clock around it: /usr/bin/time's own field has 10 ms steps (cat is ~10 ms)
@@ -228,7 +236,10 @@ def main() -> None:
                     "the package under SRC (PYTHONPATH=SRC)")
     ap.add_argument("--repeat", type=int, default=5, help="pairs per command with --compare (default 5)")
     ap.add_argument("--phases", action="store_true", help="also time ik's steps in one process")
+    ap.add_argument("--fresh-out", action="store_true", help="remove each command's output "
+                    "before it runs (default: it replaces the previous run's)")
     a = ap.parse_args()
+    FRESH_OUT[0] = a.fresh_out
     rows_list = [int(float(r)) for r in a.rows.split(",")]
     names = [c for c in a.commands.split(",") if c]
     tmp = tempfile.TemporaryDirectory(dir=a.dir) if a.dir is None or Path(a.dir).exists() else None
