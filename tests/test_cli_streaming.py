@@ -71,7 +71,6 @@ def test_same_bytes_for_every_chunk_size(name, numba_path, points, tmp_path, mon
         if "numba" not in dc.backends.available_backends():
             pytest.skip("numba not installed")
         monkeypatch.setattr(_common, "SMALL_BATCH_ROWS", 0)  # the kernels even on 31 rows
-        monkeypatch.setattr(_common, "HEAVY_SMALL_BATCH_ROWS", 0)
     got = outputs_for_sizes(monkeypatch, tmp_path, capsys, lambda o: COMMANDS[name](points, o))
     assert got[0] == got[1] == got[2]
     head, rows = read(tmp_path / "outdefault.csv")
@@ -342,23 +341,3 @@ def test_signal_during_a_chunk_write_keeps_the_old_target(points, tmp_path, sig,
     assert p.stderr.read().strip().splitlines() == [f"deltacomp ik: {word}"]
     assert out.read_text() == "old"
     assert sorted(f.name for f in tmp_path.iterdir()) == ["o.csv", "pts.csv"]
-
-
-@pytest.mark.parametrize("args, heavy", [
-    (["ik"], False),
-    (["errors", "--model", "exact"], False),
-    (["sources", "--model", "paper"], False),
-    (["sources", "--model", "exact"], True),
-    (["clearance"], True),
-    (["compensate", "--predictor", "exact"], True),
-])
-def test_the_heavier_commands_take_the_kernels_from_fewer_rows(args, heavy, points, tmp_path,
-                                                               monkeypatch):
-    # the threshold each command compares its row count with (read when the command runs)
-    seen = []
-    monkeypatch.setattr(_common, "numpy_for_small_input", lambda n, small: seen.append(small))
-    monkeypatch.setattr(_common, "SMALL_BATCH_ROWS", 1000)
-    monkeypatch.setattr(_common, "HEAVY_SMALL_BATCH_ROWS", 17)
-    out = [] if args[0] == "sources" else ["--out", tmp_path / "o.csv"]
-    assert run(*args, "--in", points, *out) == 0
-    assert seen == [17 if heavy else 1000]

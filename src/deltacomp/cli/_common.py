@@ -91,26 +91,16 @@ def add_io_options(p: argparse.ArgumentParser, in_help: str, out_help: str) -> N
 
 
 #: Below this many rows the CLI's kinematics run on the NumPy reference path: it handles them
-#: in milliseconds, while importing numba and loading its cached kernels costs about 0.3 s
-#: (``deltacomp ik`` on 10 points: 0.53-0.65 s wall with numba, 0.24-0.29 s without; 2-core VM,
-#: 2026-12-16, the threshold set to 0 by a scratch script for the first).
+#: in milliseconds, while importing numba and loading its cached kernels costs about 0.7 s
+#: (``deltacomp ik`` on 10 points: 1.0-1.1 s wall with numba, 0.15 s without).
 SMALL_BATCH_ROWS = 100_000
-#: The same for the commands with more work per row (``compensate``, ``clearance``, ``sources
-#: --model exact``): the kernels pay their start-up back sooner. Measured on the 2-core VM
-#: (``deltacomp CMD`` on the first rows of bench_cli's points with the threshold at 0 and at
-#: 1e6, i.e. numba or NumPy throughout), NumPy / numba wall s: compensate 20,000 rows 0.52 /
-#: 0.65, 50,000 rows 0.95 / 0.76, 99,000 rows 1.58 / 1.54 s (numba: 0.96 s on 200,000);
-#: clearance 0.46-0.51 / 0.75-0.78 and 1.03 / 0.79; sources --model exact 0.61 / 0.58 and 1.06
-#: / 0.82. (``ik`` crosses over near 450,000 rows, ``errors`` near 200,000: they keep
-#: :data:`SMALL_BATCH_ROWS`, the rows held back before the choice being memory.)
-HEAVY_SMALL_BATCH_ROWS = 30_000
 
 
-def numpy_for_small_input(n_rows: int, small_rows: int = SMALL_BATCH_ROWS) -> None:
+def numpy_for_small_input(n_rows: int) -> None:
     """Select the NumPy reference backend for the rest of the command when the input has fewer
-    than ``small_rows`` rows (the two backends agree to 1e-12 rad / 1e-9 mm); the CLI's
-    ``main`` runs each command in its own context, so the choice ends with the command."""
-    if n_rows < small_rows:
+    than :data:`SMALL_BATCH_ROWS` rows (the two backends agree to 1e-12 rad / 1e-9 mm); the
+    CLI's ``main`` runs each command in its own context, so the choice ends with the command."""
+    if n_rows < SMALL_BATCH_ROWS:
         from ..backends import select
 
         select("numpy")
@@ -212,25 +202,22 @@ def chunk_rows() -> int:
     return n
 
 
-def stream_chunks(reader, heavy: bool = False) -> "Iterator":
+def stream_chunks(reader) -> "Iterator":
     """The chunks of ``reader`` (a :class:`deltacomp.io.ChunkReader`), after choosing the
-    backend for the whole file as :func:`numpy_for_small_input` does: NumPy below
-    :data:`SMALL_BATCH_ROWS` rows, or :data:`HEAVY_SMALL_BATCH_ROWS` for a command with
-    ``heavy`` work per row.
+    backend for the whole file as :func:`numpy_for_small_input` does.
 
     The choice must not depend on the chunk size (the backends agree to 1e-12, not bit for
     bit, and the output is byte-identical for every chunk size), so the first chunks are held
-    back until ``small_rows`` rows are seen or the file ends: memory stays bounded by that
-    many rows."""
-    small_rows = HEAVY_SMALL_BATCH_ROWS if heavy else SMALL_BATCH_ROWS
+    back until :data:`SMALL_BATCH_ROWS` rows are seen or the file ends: memory stays bounded
+    by that many rows."""
     it = iter(reader)
     held, n = [], 0
     for chunk in it:
         held.append(chunk)
         n += len(chunk)
-        if n >= small_rows:
+        if n >= SMALL_BATCH_ROWS:
             break
-    numpy_for_small_input(n, small_rows)
+    numpy_for_small_input(n)
     while held:
         yield held.pop(0)
     yield from it

@@ -228,7 +228,7 @@ def run_compensate(args: argparse.Namespace) -> int:
     # file, and nothing is written
     with open_chunks(args.inp) as reader, \
             ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
-        for chunk in stream_chunks(reader, heavy=True):
+        for chunk in stream_chunks(reader):
             pts = chunk.floats  # in the robot file's frame (named so in the messages)
             P = paper_points(robot, pts)
             res = compensate(robot, P, predictor, tol=args.tol_mm, max_iter=args.max_iter,

@@ -734,7 +734,7 @@ def run_sources(args: argparse.Namespace) -> int:
     checks = _Checks(args, robot)
     sums = _RankingSums()
     with open_chunks(args.inp) as reader:
-        for chunk in stream_chunks(reader, heavy=model == "exact"):
+        for chunk in stream_chunks(reader):
             pts = chunk.floats
             P = paper_points(robot, pts)
             _reachable(robot, chunk, P, args, checks, forward=(model == "exact"), shown=pts)
@@ -822,7 +822,7 @@ def run_clearance(args: argparse.Namespace) -> int:
     names += _reachable_names(args) + _singular_names(args)
     with open_chunks(args.inp) as reader, \
             ChunkWriter(args.out, output_columns(reader.columns, names), background=True) as writer:
-        for chunk in stream_chunks(reader, heavy=True):
+        for chunk in stream_chunks(reader):
             pts = chunk.floats
             P = paper_points(robot, pts)
             ok, amp = _reachable(robot, chunk, P, args, checks, forward=False, shown=pts)
