@@ -101,12 +101,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"deltacomp {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
-    except Terminated:
-        print(f"deltacomp {args.command}: terminated", file=sys.stderr)
+    except Terminated as exc:
+        print(f"deltacomp {args.command}: terminated{_after(exc)}", file=sys.stderr)
         return 143
-    except KeyboardInterrupt:
-        print(f"deltacomp {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"deltacomp {args.command}: interrupted{_after(exc)}", file=sys.stderr)
         return 130
+
+
+def _after(exc: BaseException) -> str:
+    """What an interrupt that came as the outputs were put into place leaves done (its notes,
+    see :func:`deltacomp.io.signals_deferred`): ``' (after the output was written: out.csv is
+    complete and in place)'``, or nothing."""
+    notes = getattr(exc, "__notes__", None)
+    return f" (after the output was written: {'; '.join(notes)})" if notes else ""
 
 
 def run() -> NoReturn:

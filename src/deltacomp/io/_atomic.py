@@ -83,12 +83,16 @@ def sigterm_as_exception() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
+def signals_deferred(done: str | None = None) -> Iterator[None]:
     """Hold Ctrl-C (SIGINT) and SIGTERM back during the renames that put outputs into place, so
     an interrupt cannot leave a folder half-replaced; a signal that came meanwhile is delivered
     right after (``KeyboardInterrupt`` / :class:`Terminated` with the handlers in effect). Only
     the main thread can do this, and only for handlers known to Python; otherwise the block
-    runs unprotected."""
+    runs unprotected.
+
+    ``done``: what is true when the block ended normally (``"out.csv is complete and in
+    place"``), added as a note to the interrupt delivered after it, so that the message of a
+    command interrupted at its very end says that its output was written."""
     sigs = [signal.SIGINT, signal.SIGTERM]
     previous = {s: signal.getsignal(s) for s in sigs}
     if not _in_main_thread() or any(h is None for h in previous.values()):
@@ -97,13 +101,20 @@ def signals_deferred() -> Iterator[None]:
     received: list[int] = []
     for s in sigs:
         signal.signal(s, lambda signum, frame: received.append(signum))
+    completed = False
     try:
         yield
+        completed = True
     finally:
         for s in sigs:
             signal.signal(s, previous[s])
-        for s in dict.fromkeys(received):
-            signal.raise_signal(s)
+        try:
+            for s in dict.fromkeys(received):
+                signal.raise_signal(s)
+        except KeyboardInterrupt as exc:  # Terminated is one too
+            if completed and done:
+                exc.add_note(done)
+            raise
 
 
 # --------------------------------------------------------------------------- temporaries
@@ -377,7 +388,7 @@ class AtomicOutput(CommitOnExit):
                 # mkstemp creates 0600; the replaced file's mode (or a plain open()'s) instead
                 os.chmod(self._tmp, mode)
                 self.file.close()
-                with signals_deferred():
+                with signals_deferred(f"{self.shown} is complete and in place"):
                     os.replace(self._tmp, self.real)
                 self._tmp = None
         except OSError as exc:
@@ -532,7 +543,7 @@ class OutputFolder(CommitOnExit):
         os.chmod(tmp, 0o777 & ~_umask())
         old, placed = None, False
         try:
-            with signals_deferred():
+            with signals_deferred(f"{t} is complete and in place"):
                 if self.merge and t.exists():
                     if not has_marker(t):  # not ours: do not mark it as replaceable
                         os.unlink(tmp / MARKER)
