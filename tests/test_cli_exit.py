@@ -83,3 +83,46 @@ def test_the_console_script_is_run():
 
     (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "deltacomp"]
     assert ep.value == "deltacomp.cli:run"
+
+
+def test_a_profiler_still_writes_its_profile(points, tmp_path):
+    prof = tmp_path / "ik.prof"
+    r = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), "-m", "deltacomp", "ik",
+                        "--in", str(points), "--out", str(tmp_path / "o.csv")], capture_output=True)
+    assert r.returncode == 0, r.stderr
+    assert prof.stat().st_size > 0  # the usual exit: cProfile writes after the module returns
+
+
+def test_run_by_another_program_returns_to_it(points, tmp_path):
+    code = textwrap.dedent(f"""
+        import runpy, sys
+        sys.argv = ["deltacomp", "ik", "--in", {str(points)!r}, "--out", {str(tmp_path / "o.csv")!r}]
+        try:
+            runpy.run_module("deltacomp", run_name="__main__")
+        except SystemExit as exc:
+            print("returned", exc.code)
+        """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "returned 0", r
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_failed_final_flush_of_stdout_is_named(points):
+    # the sources table goes to stdout; block buffered (no PYTHONUNBUFFERED) it is written at
+    # the final flush, which fails on a full device
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    with open("/dev/full", "wb") as full:
+        r = subprocess.run([sys.executable, "-m", "deltacomp", "sources", "--model", "linear",
+                            "--in", str(points)], stdout=full, stderr=subprocess.PIPE, env=env)
+    assert r.returncode == 120
+    assert r.stderr.decode().strip().splitlines() == [
+        "deltacomp sources: error: standard output: No space left on device"]
+
+
+def test_a_closed_pipe_at_the_final_flush_exits_141(points):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    p = subprocess.Popen([sys.executable, "-m", "deltacomp", "sources", "--model", "linear", "--in",
+                          str(points)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    p.stdout.close()  # the reader is gone before anything is written
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 141 and err == b""

@@ -154,3 +154,63 @@ def test_pickled_and_copied_robots_leave_the_cache_behind(robot, how):
         assert other == robot
         assert other.inverse(p).tobytes() == want.tobytes()
         assert other._kernel_table_address == other._kernel_table.ctypes.data
+
+
+def test_a_huge_one_dimensional_array_is_refused_without_a_copy(robot):
+    p = _points(1, spread=0.1)[0]
+    with dc.backend("numba"):
+        robot.inverse(p)
+        huge = np.broadcast_to(np.zeros(1), (10**11,))  # 800 GB if it were copied
+        with pytest.raises(dc.ShapeError, match=r"got \(100000000000,\)"):
+            robot.inverse(huge)
+
+
+def test_long_double_points_take_the_general_path(robot):
+    p = _points(1, spread=0.1)[0]
+    with dc.backend("numba"):
+        want = robot.inverse(p)
+        np.testing.assert_array_equal(robot.inverse(p.astype(np.longdouble)), want)
+
+
+class Tagged(dc.DeltaRobot):
+    """A subclass with state of its own (module level: pickle finds it by name)."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        object.__setattr__(self, "tag", "cell 4")
+
+
+def test_a_subclass_keeps_its_own_state_through_pickle_and_copy():
+    import copy
+    import pickle
+
+    r = Tagged()
+    p = np.array([10.0, -500.0, 20.0])
+    r.inverse(p)
+    want = r.inverse(p)
+    for other in (pickle.loads(pickle.dumps(r)), copy.copy(r), copy.deepcopy(r)):
+        assert other.tag == "cell 4" and type(other) is Tagged
+        assert not any(k.startswith("_") for k in other.__dict__)  # the caches stay behind
+        assert other.inverse(p).tobytes() == want.tobytes()
+
+
+def test_threads_making_the_first_call_together_cache_one_table():
+    import threading
+
+    p = np.array([10.0, -500.0, 20.0])
+    for trial in range(20):
+        r = dc.DeltaRobot.paper_table2().with_errors(da=(0.01 * trial, 0.0, 0.0))
+        start = threading.Barrier(4)
+        results = []
+
+        def call():
+            start.wait()
+            results.append(r.inverse(p))
+
+        threads = [threading.Thread(target=call) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert r._kernel_table_address == r._kernel_table.ctypes.data
+        assert all(x.tobytes() == results[0].tobytes() for x in results)

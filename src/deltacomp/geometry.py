@@ -34,8 +34,9 @@ apart modulo a turn; angle errors (``dalpha``, ``dtheta``) at most :data:`MAX_AN
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
-from dataclasses import dataclass, field, fields, make_dataclass, replace
+from dataclasses import dataclass, field, make_dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,33 @@ _F64 = _kin.F64
 _OUTWARD = "outward"
 _RAISE = "raise"
 _POINT_INVERSE = _kin._backends.POINT_INVERSE  # emptied, never replaced
+_KERNEL_TABLE_LOCK = threading.Lock()
+
+
+class _KernelTable:
+    """``DeltaRobot._kernel_table`` and ``_kernel_table_address``: made together on first use,
+    under one lock, into the instance dict (which then answers: a plain attribute lookup).
+
+    Why not two ``cached_property``: from Python 3.12 it has no lock, and two threads making
+    the first call on one robot could cache the address of a table that the other thread's
+    table then replaced (freed): the one-point inverse would read freed memory. Here nothing
+    else writes either entry, so the address always points into the cached table, which lives
+    as long as the robot."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, robot: Any, owner: type | None = None) -> Any:
+        if robot is None:
+            return self
+        d = robot.__dict__
+        with _KERNEL_TABLE_LOCK:
+            if "_kernel_table_address" not in d:
+                table = np.ascontiguousarray(param_table(robot.chains()), dtype=np.float64).reshape(-1)
+                d["_kernel_table"] = table
+                d["_kernel_table_address"] = table.ctypes.data
+        return d[self.name]
+
 _scoped_backend = _kin._backends._scoped.get
 
 __all__ = [
@@ -499,21 +527,21 @@ class DeltaRobot(RobotFileMixin):
     def _chains_nominal(self) -> ChainArrays:
         return self._make_chains(True)
 
-    @cached_property
-    def _kernel_table(self) -> np.ndarray:
-        """Flat parameter table of the compiled kernels (see ``kinematics.param_table``)."""
-        return param_table(self.chains()).reshape(-1)
-
-    @cached_property
-    def _kernel_table_address(self) -> int:
-        """The address of :attr:`_kernel_table`'s data (the one-point entry takes it): valid
-        while this robot lives, which holds the table; :meth:`__getstate__` leaves it out."""
-        return self._kernel_table.ctypes.data
+    #: Flat parameter table of the compiled kernels (see ``kinematics.param_table``) and the
+    #: address of its data (what the one-point entry point takes: an integer is cheaper to pass
+    #: than an array), made together, once, under a lock (see :class:`_KernelTable`).
+    _kernel_table = _KernelTable()
+    _kernel_table_address = _KernelTable()
 
     def __getstate__(self) -> dict[str, Any]:
-        # only the fields: the cached arrays are rebuilt on use, and the kernel table's address
-        # means nothing in another process, or in a copy (whose table is another array)
-        return {f.name: self.__dict__[f.name] for f in fields(self)}
+        # without the cached values (rebuilt on use): the kernel table's address means nothing
+        # in another process, or in a copy (whose table is another array)
+        state = dict(self.__dict__)
+        for klass in type(self).__mro__:
+            for name, value in vars(klass).items():
+                if isinstance(value, (cached_property, _KernelTable)):
+                    state.pop(name, None)
+        return state
 
     @cached_property
     def _nominal_kernel_table(self) -> np.ndarray:
@@ -542,15 +570,14 @@ class DeltaRobot(RobotFileMixin):
         # entry point (no type dispatch, no conversion). Every name here is a module global
         # bound once, the keywords are compared by identity (a caller's equal but distinct
         # string takes the general path, with the same result), the table goes by its address
-        # (an array fewer to unbox), the length is checked by the kernel: 736 -> ~630 ns a call
-        # (benchmarks/bench_single.py). Anything else (a length other than 3 included), or an
-        # unreachable point (named by the general path), takes robot_inverse.
+        # (an array fewer to unbox), ndim and len instead of a shape tuple: 736 -> ~630 ns a
+        # call (benchmarks/bench_single.py). Anything else, or an unreachable point (named by
+        # the general path), takes robot_inverse.
         if (points.__class__ is _NDARRAY and points.dtype is _F64 and points.ndim == 1
-                and branch is _OUTWARD and unreachable is _RAISE):
+                and len(points) == 3 and branch is _OUTWARD and unreachable is _RAISE):
             entry = _POINT_INVERSE.get(_scoped_backend())  # None: the NumPy path
             if entry is not None:
                 out = points.copy()  # C-contiguous; the kernel replaces the point by the angles
-                # (and returns NOT_A_POINT, untouched, unless it has 3 elements)
                 if not entry(self._kernel_table_address, out):
                     return out
         return _kin.robot_inverse(self, points, branch, unreachable)

@@ -712,7 +712,8 @@ def _as_xyz(v) -> tuple[float, float, float] | None:
     """Three Python floats if ``v`` is a plain length-3 vector (the single-point fast path)."""
     t = type(v)
     if t is np.ndarray:
-        if v.shape == (3,) and v.dtype.kind in "fiu":
+        # (a long double's tolist gives NumPy scalars the kernel cannot take: the general path)
+        if v.shape == (3,) and v.dtype.kind in "fiu" and v.dtype.itemsize <= 8:
             return v.tolist()  # type: ignore[return-value]  (indexed like the tuple)
         return None
     if (t is list or t is tuple) and len(v) == 3:

@@ -123,11 +123,16 @@ def run() -> NoReturn:
 
     The teardown frees every object one by one (garbage collection over numba's and LLVM's
     many objects), work that ending the process does at once: 0.17-0.27 s of a 0.6-0.9 s call
-    that loaded the kernels (``python benchmarks/bench_cli.py --exit``). What the teardown does
-    that matters still happens, in order: the ``atexit`` handlers (temporary folders,
-    ``concurrent.futures``' and Dask's shutdowns), then standard output and error are flushed;
-    output files are complete and renamed before :func:`main` returns. A flush that fails
-    (a closed pipe) exits 120, as Python itself does."""
+    that loaded the kernels (a process that ran ``robot.solve_inverse`` on 20,000 points, with
+    and without ``os._exit(0)`` at its end, 3 runs each). What the teardown does that matters
+    still happens, in the interpreter's order: threading's shutdown (non-daemon threads joined,
+    ``concurrent.futures`` pools), the ``atexit`` handlers (temporary folders, Dask), then the
+    flush of standard output and error; output files are complete and renamed before
+    :func:`main` returns. A failed flush of standard output exits 120 with one line on standard
+    error (141, silently, for a closed pipe, as :func:`main` does). The usual exit is kept
+    where this process is not deltacomp's own: deltacomp run by another program (``runpy``),
+    or under a profiler or debugger (``python -m cProfile -m deltacomp`` still writes its
+    profile)."""
     import atexit
     import os
     import threading
@@ -136,14 +141,36 @@ def run() -> NoReturn:
     # the interpreter's own order: threading's hooks (non-daemon threads joined), then atexit
     shutdown = getattr(threading, "_shutdown", None)
     run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)
-    if shutdown is None or run_exitfuncs is None:  # not CPython: the usual exit
+    if shutdown is None or run_exitfuncs is None or not _owns_process():
         sys.exit(rc)
     shutdown()
     run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            if stream is not None:
-                stream.flush()
-        except (OSError, ValueError):
-            rc = rc or 120
+    try:
+        if sys.stdout is not None:
+            sys.stdout.flush()
+    except BrokenPipeError:
+        rc = 141
+    except (OSError, ValueError) as exc:
+        cmd = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else None
+        print(f"deltacomp{' ' + cmd if cmd else ''}: error: standard output: "
+              f"{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+        rc = 120
+    try:
+        if sys.stderr is not None:
+            sys.stderr.flush()
+    except (OSError, ValueError):
+        rc = rc or 120
     os._exit(rc)
+
+
+def _owns_process() -> bool:
+    """Whether this process is a ``deltacomp`` command and nothing watches it: ``__main__`` is
+    the console script or ``deltacomp.__main__``, and no tracer, profiler or
+    ``sys.monitoring`` tool (a debugger, cProfile, coverage) is set."""
+    top = sys.modules.get("__main__")
+    ours = (getattr(getattr(top, "__spec__", None), "name", None) == "deltacomp.__main__"
+            or getattr(top, "run", None) is run)
+    if not ours or sys.gettrace() is not None or sys.getprofile() is not None:
+        return False
+    monitoring = getattr(sys, "monitoring", None)  # Python >= 3.12
+    return monitoring is None or all(monitoring.get_tool(i) is None for i in range(6))
