@@ -126,3 +126,40 @@ def test_a_closed_pipe_at_the_final_flush_exits_141(points):
     p.stdout.close()  # the reader is gone before anything is written
     _, err = p.communicate(timeout=120)
     assert p.returncode == 141 and err == b""
+
+
+def test_a_wrapper_around_run_keeps_its_finally(points, tmp_path):
+    code = "from deltacomp.cli import run\ntry:\n    run()\nfinally:\n    print('finally ran')\n"
+    r = subprocess.run([sys.executable, "-c", code, "ik", "--in", str(points), "--out",
+                        str(tmp_path / "o.csv")], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "finally ran", r
+
+
+def test_runpy_with_alter_sys_returns_to_the_caller(points, tmp_path):
+    code = textwrap.dedent(f"""
+        import runpy, sys
+        sys.argv = ["deltacomp", "ik", "--in", {str(points)!r}, "--out", {str(tmp_path / "o.csv")!r}]
+        try:
+            runpy.run_module("deltacomp", run_name="__main__", alter_sys=True)
+        except SystemExit as exc:
+            print("returned", exc.code)
+        """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "returned 0", r
+
+
+def test_the_debugger_sees_the_program_exit(points, tmp_path):
+    r = subprocess.run([sys.executable, "-m", "pdb", "-m", "deltacomp", "ik", "--in", str(points),
+                        "--out", str(tmp_path / "o.csv")], input="c\nq\n", capture_output=True,
+                       text=True, timeout=300)
+    assert "The program exited via sys.exit(). Exit status: 0" in r.stdout, r.stdout[-2000:]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_full_stdout_is_named_once(points):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    with open("/dev/full", "wb") as full:
+        r = subprocess.run([sys.executable, "-m", "deltacomp", "ik", "--in", str(points), "--out",
+                            "-"], stdout=full, stderr=subprocess.PIPE, env=env)
+    assert r.returncode == 1
+    assert r.stderr.decode().strip().splitlines() == ["deltacomp ik: error: -: No space left on device"]

@@ -153,7 +153,9 @@ def test_pickled_and_copied_robots_leave_the_cache_behind(robot, how):
         assert not any(k.startswith("_") for k in other.__dict__)
         assert other == robot
         assert other.inverse(p).tobytes() == want.tobytes()
-        assert other._kernel_table_address == other._kernel_table.ctypes.data
+        pin = other.__dict__["_kernel_table_pin"]  # the read-only copy the address points into
+        assert other._kernel_table_address == pin.table.ctypes.data
+        assert pin.table.tobytes() == other._kernel_table.tobytes()
 
 
 def test_a_huge_one_dimensional_array_is_refused_without_a_copy(robot):
@@ -212,5 +214,67 @@ def test_threads_making_the_first_call_together_cache_one_table():
             t.start()
         for t in threads:
             t.join()
-        assert r._kernel_table_address == r._kernel_table.ctypes.data
+        pin = r.__dict__["_kernel_table_pin"]
+        assert r._kernel_table_address == pin.table.ctypes.data
+        assert pin.table.tobytes() == r._kernel_table.tobytes()
         assert all(x.tobytes() == results[0].tobytes() for x in results)
+
+
+class TableOfAnother(dc.DeltaRobot):
+    """A subclass that overrides the kernel table (module level, as a user's would be)."""
+
+    @property
+    def _kernel_table(self):
+        return dc.DeltaRobot.paper_table2()._kernel_table
+
+
+def test_the_fast_path_follows_an_overridden_kernel_table():
+    r = TableOfAnother()
+    p = np.array([10.0, -480.0, 5.0])
+    want = r.solve_inverse(p[None]).theta[0]
+    for _ in range(3):  # the first call fills the entry point, the others take it
+        assert r.inverse(p).tobytes() == want.tobytes()
+
+
+def test_a_robot_whose_chains_use_another_robot_does_not_deadlock():
+    import threading
+
+    ref = dc.DeltaRobot.paper()
+
+    class Calibrated(dc.DeltaRobot):
+        def chains(self, *, nominal=False):
+            ref.inverse(np.array([0.0, -500.0, 0.0]))  # another robot's table, on first use
+            return super().chains(nominal=nominal)
+
+    p = np.array([10.0, -480.0, 5.0])
+    got = []
+    t = threading.Thread(target=lambda: got.extend([Calibrated().inverse(p) for _ in range(2)]),
+                         daemon=True)
+    t.start()
+    t.join(60)
+    assert not t.is_alive(), "inverse hung"
+    assert got[0].tobytes() == got[1].tobytes() == dc.DeltaRobot.paper().inverse(p).tobytes()
+
+
+def test_a_hand_copied_dict_reads_a_live_table():
+    import copy
+    import pickle
+
+    p = np.array([10.0, -480.0, 5.0])
+    a = dc.DeltaRobot.paper_table2()
+    a.inverse(p)
+    a.inverse(p)
+    b = object.__new__(dc.DeltaRobot)
+    b.__dict__.update(copy.deepcopy(vars(a)))  # the pin is shared: its table never changes
+    del a
+    assert b.inverse(p).tobytes() == b.solve_inverse(p[None]).theta[0].tobytes()
+    with pytest.raises(TypeError, match="valid in its own process only"):
+        pickle.dumps(vars(b))  # the address cannot travel
+
+
+def test_integer_points_beyond_int64_are_named_as_unreachable():
+    r = dc.DeltaRobot.paper()
+    r.inverse(np.array([10, -480, 5]))  # an int64 point first
+    with pytest.raises(UnreachableError):
+        r.inverse(np.array([2**64 - 1, 0, 0], dtype=np.uint64))
+    assert r.inverse(np.array([10, -480, 5])).tobytes() == r.inverse(np.array([10.0, -480, 5])).tobytes()

@@ -60,15 +60,40 @@ _POINT_INVERSE = _kin._backends.POINT_INVERSE  # emptied, never replaced
 _KERNEL_TABLE_LOCK = threading.Lock()
 
 
-class _KernelTable:
-    """``DeltaRobot._kernel_table`` and ``_kernel_table_address``: made together on first use,
-    under one lock, into the instance dict (which then answers: a plain attribute lookup).
+class _Pin:
+    """A read-only copy of a robot's kernel table and the address of its data: what the
+    one-point entry point reads (an integer is cheaper to pass than an array). Copies share it
+    (its table never changes); it is never pickled (the address is valid in this process)."""
 
-    Why not two ``cached_property``: from Python 3.12 it has no lock, and two threads making
-    the first call on one robot could cache the address of a table that the other thread's
-    table then replaced (freed): the one-point inverse would read freed memory. Here nothing
-    else writes either entry, so the address always points into the cached table, which lives
-    as long as the robot."""
+    __slots__ = ("table", "address")
+
+    def __init__(self, table: np.ndarray):
+        self.table = np.array(table, dtype=np.float64, order="C").reshape(-1)
+        self.table.flags.writeable = False
+        self.address = self.table.ctypes.data
+
+    def __copy__(self) -> "_Pin":
+        return self
+
+    def __deepcopy__(self, memo: dict) -> "_Pin":
+        return self
+
+    def __reduce__(self):
+        raise TypeError("a kernel table's address is valid in its own process only: pickle "
+                        "the robot (its __getstate__ leaves the caches out), not its __dict__")
+
+
+class _KernelTableAddress:
+    """``DeltaRobot._kernel_table_address``: the address of a :class:`_Pin` of the robot's
+    ``_kernel_table``, made on first use into the instance dict (which then answers: a plain
+    attribute lookup), with the pin beside it that keeps the memory alive.
+
+    Only dict operations happen under the lock (the table is made before, by the robot's own,
+    maybe overridden, ``_kernel_table``), and nothing else writes the two entries: the address
+    always points into the pin of the same dict, also when two threads make the first call at
+    once (``cached_property`` has no lock from Python 3.12)."""
+
+    PIN = "_kernel_table_pin"
 
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
@@ -77,11 +102,12 @@ class _KernelTable:
         if robot is None:
             return self
         d = robot.__dict__
-        with _KERNEL_TABLE_LOCK:
-            if "_kernel_table_address" not in d:
-                table = np.ascontiguousarray(param_table(robot.chains()), dtype=np.float64).reshape(-1)
-                d["_kernel_table"] = table
-                d["_kernel_table_address"] = table.ctypes.data
+        if self.name not in d:
+            pin = _Pin(robot._kernel_table)
+            with _KERNEL_TABLE_LOCK:
+                if self.name not in d:
+                    d[self.PIN] = pin
+                    d[self.name] = pin.address
         return d[self.name]
 
 _scoped_backend = _kin._backends._scoped.get
@@ -527,20 +553,25 @@ class DeltaRobot(RobotFileMixin):
     def _chains_nominal(self) -> ChainArrays:
         return self._make_chains(True)
 
-    #: Flat parameter table of the compiled kernels (see ``kinematics.param_table``) and the
-    #: address of its data (what the one-point entry point takes: an integer is cheaper to pass
-    #: than an array), made together, once, under a lock (see :class:`_KernelTable`).
-    _kernel_table = _KernelTable()
-    _kernel_table_address = _KernelTable()
+    @cached_property
+    def _kernel_table(self) -> np.ndarray:
+        """Flat parameter table of the compiled kernels (see ``kinematics.param_table``)."""
+        return param_table(self.chains()).reshape(-1)
+
+    #: The address of a read-only copy of :attr:`_kernel_table` (see :class:`_KernelTableAddress`)
+    _kernel_table_address = _KernelTableAddress()
 
     def __getstate__(self) -> dict[str, Any]:
         # without the cached values (rebuilt on use): the kernel table's address means nothing
-        # in another process, or in a copy (whose table is another array)
+        # in another process
         state = dict(self.__dict__)
         for klass in type(self).__mro__:
             for name, value in vars(klass).items():
-                if isinstance(value, (cached_property, _KernelTable)):
+                if isinstance(value, cached_property):
                     state.pop(name, None)
+                elif isinstance(value, _KernelTableAddress):
+                    state.pop(name, None)
+                    state.pop(value.PIN, None)
         return state
 
     @cached_property

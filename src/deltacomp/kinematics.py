@@ -712,9 +712,12 @@ def _as_xyz(v) -> tuple[float, float, float] | None:
     """Three Python floats if ``v`` is a plain length-3 vector (the single-point fast path)."""
     t = type(v)
     if t is np.ndarray:
-        # (a long double's tolist gives NumPy scalars the kernel cannot take: the general path)
-        if v.shape == (3,) and v.dtype.kind in "fiu" and v.dtype.itemsize <= 8:
+        if v.shape != (3,) or v.dtype.itemsize > 8:  # (a long double: the general path)
+            return None
+        if v.dtype.kind == "f":
             return v.tolist()  # type: ignore[return-value]  (indexed like the tuple)
+        if v.dtype.kind in "iu":  # as floats: a uint64 above 2**63 is no int64 for the kernel
+            return [float(c) for c in v.tolist()]  # type: ignore[return-value]
         return None
     if (t is list or t is tuple) and len(v) == 3:
         x, y, z = v

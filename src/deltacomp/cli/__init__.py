@@ -128,20 +128,23 @@ def run() -> NoReturn:
     still happens, in the interpreter's order: threading's shutdown (non-daemon threads joined,
     ``concurrent.futures`` pools), the ``atexit`` handlers (temporary folders, Dask), then the
     flush of standard output and error; output files are complete and renamed before
-    :func:`main` returns. A failed flush of standard output exits 120 with one line on standard
-    error (141, silently, for a closed pipe, as :func:`main` does). The usual exit is kept
-    where this process is not deltacomp's own: deltacomp run by another program (``runpy``),
-    or under a profiler or debugger (``python -m cProfile -m deltacomp`` still writes its
-    profile)."""
+    :func:`main` returns. A failed flush of standard output after a command that succeeded
+    exits 120 with one line on standard error (141, silently, for a closed pipe, as
+    :func:`main` does); after a command that failed, its own exit code and message stand. The
+    usual exit is kept where this process is not deltacomp's own (see :func:`_owns_process`:
+    deltacomp run by another program with ``runpy`` or from ``python -c``) or where something
+    watches it (a profiler, tracer or debugger: ``python -m cProfile -m deltacomp`` still
+    writes its profile)."""
     import atexit
     import os
     import threading
 
+    owns = _owns_process(sys._getframe(1))  # decided before main: its code may import anything
     rc = main()
     # the interpreter's own order: threading's hooks (non-daemon threads joined), then atexit
     shutdown = getattr(threading, "_shutdown", None)
     run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)
-    if shutdown is None or run_exitfuncs is None or not _owns_process():
+    if shutdown is None or run_exitfuncs is None or not owns or _watched():
         sys.exit(rc)
     shutdown()
     run_exitfuncs()
@@ -149,12 +152,13 @@ def run() -> NoReturn:
         if sys.stdout is not None:
             sys.stdout.flush()
     except BrokenPipeError:
-        rc = 141
+        rc = rc or 141
     except (OSError, ValueError) as exc:
-        cmd = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else None
-        print(f"deltacomp{' ' + cmd if cmd else ''}: error: standard output: "
-              f"{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
-        rc = 120
+        if not rc:  # a failed command has said what failed (the same full disk, say)
+            cmd = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] in COMMANDS else None
+            print(f"deltacomp{' ' + cmd if cmd else ''}: error: standard output: "
+                  f"{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+            rc = 120
     try:
         if sys.stderr is not None:
             sys.stderr.flush()
@@ -163,14 +167,36 @@ def run() -> NoReturn:
     os._exit(rc)
 
 
-def _owns_process() -> bool:
-    """Whether this process is a ``deltacomp`` command and nothing watches it: ``__main__`` is
-    the console script or ``deltacomp.__main__``, and no tracer, profiler or
-    ``sys.monitoring`` tool (a debugger, cProfile, coverage) is set."""
-    top = sys.modules.get("__main__")
-    ours = (getattr(getattr(top, "__spec__", None), "name", None) == "deltacomp.__main__"
-            or getattr(top, "run", None) is run)
-    if not ours or sys.gettrace() is not None or sys.getprofile() is not None:
-        return False
+def _owns_process(caller) -> bool:
+    """Whether ``run`` was called as the program itself: by the console script's module, the
+    outermost frame (its file ``sys.argv[0]``), or by ``deltacomp/__main__.py`` run by the
+    interpreter's ``-m`` (the outermost frames runpy's ``_run_module_as_main`` and
+    ``_run_code``). Anything else (``runpy.run_module`` from a program, ``python -c``, a
+    debugger or profiler running the module) has frames of its own around it."""
+    import os
+
+    chain = []
+    f = caller
+    while f is not None:
+        chain.append(f)
+        f = f.f_back
+    if len(chain) == 1:  # the console script: `sys.exit(run())` in its module
+        code = caller.f_code
+        return (caller.f_globals.get("run") is run and code.co_name == "<module>"
+                and os.path.realpath(code.co_filename) == os.path.realpath(sys.argv[0]))
+    if len(chain) == 3:  # python -m deltacomp
+        names = [f.f_code.co_name for f in chain[1:]]
+        files = {os.path.basename(f.f_code.co_filename) for f in chain[1:]}
+        spec = caller.f_globals.get("__spec__")
+        return (names == ["_run_code", "_run_module_as_main"]
+                and files <= {"runpy.py", "<frozen runpy>"}  # frozen from Python 3.11
+                and getattr(spec, "name", None) == "deltacomp.__main__")
+    return False
+
+
+def _watched() -> bool:
+    """Whether a tracer, profiler, ``sys.monitoring`` tool or debugger is in the process."""
+    if sys.gettrace() is not None or sys.getprofile() is not None or "bdb" in sys.modules:
+        return True
     monitoring = getattr(sys, "monitoring", None)  # Python >= 3.12
-    return monitoring is None or all(monitoring.get_tool(i) is None for i in range(6))
+    return monitoring is not None and any(monitoring.get_tool(i) is not None for i in range(6))
