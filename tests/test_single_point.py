@@ -207,7 +207,8 @@ def test_threads_making_the_first_call_together_cache_one_table():
 
         def call():
             start.wait()
-            results.append(r.inverse(p))
+            with dc.backend("numba"):  # a thread starts with the default backend
+                results.append(r.inverse(p))
 
         threads = [threading.Thread(target=call) for _ in range(4)]
         for t in threads:
@@ -231,9 +232,11 @@ class TableOfAnother(dc.DeltaRobot):
 def test_the_fast_path_follows_an_overridden_kernel_table():
     r = TableOfAnother()
     p = np.array([10.0, -480.0, 5.0])
-    want = r.solve_inverse(p[None]).theta[0]
-    for _ in range(3):  # the first call fills the entry point, the others take it
-        assert r.inverse(p).tobytes() == want.tobytes()
+    with dc.backend("numba"):
+        want = r.solve_inverse(p[None]).theta[0]
+        for _ in range(3):  # the first call fills the entry point, the others take it
+            assert r.inverse(p).tobytes() == want.tobytes()
+        assert "_kernel_table_pin" in vars(r)
 
 
 def test_a_robot_whose_chains_use_another_robot_does_not_deadlock():
@@ -248,12 +251,17 @@ def test_a_robot_whose_chains_use_another_robot_does_not_deadlock():
 
     p = np.array([10.0, -480.0, 5.0])
     got = []
-    t = threading.Thread(target=lambda: got.extend([Calibrated().inverse(p) for _ in range(2)]),
-                         daemon=True)
+
+    def calls():
+        with dc.backend("numba"):  # (a thread starts with the default backend: be explicit)
+            r = Calibrated()
+            got.extend([r.inverse(p), r.inverse(p), r.solve_inverse(p[None]).theta[0]])
+
+    t = threading.Thread(target=calls, daemon=True)
     t.start()
     t.join(60)
     assert not t.is_alive(), "inverse hung"
-    assert got[0].tobytes() == got[1].tobytes() == dc.DeltaRobot.paper().inverse(p).tobytes()
+    assert got[0].tobytes() == got[1].tobytes() == got[2].tobytes()
 
 
 def test_a_hand_copied_dict_reads_a_live_table():
@@ -261,13 +269,15 @@ def test_a_hand_copied_dict_reads_a_live_table():
     import pickle
 
     p = np.array([10.0, -480.0, 5.0])
-    a = dc.DeltaRobot.paper_table2()
-    a.inverse(p)
-    a.inverse(p)
-    b = object.__new__(dc.DeltaRobot)
-    b.__dict__.update(copy.deepcopy(vars(a)))  # the pin is shared: its table never changes
-    del a
-    assert b.inverse(p).tobytes() == b.solve_inverse(p[None]).theta[0].tobytes()
+    with dc.backend("numba"):
+        a = dc.DeltaRobot.paper_table2()
+        a.inverse(p)
+        a.inverse(p)
+        assert "_kernel_table_pin" in vars(a)
+        b = object.__new__(dc.DeltaRobot)
+        b.__dict__.update(copy.deepcopy(vars(a)))  # the pin is shared: its table never changes
+        del a
+        assert b.inverse(p).tobytes() == b.solve_inverse(p[None]).theta[0].tobytes()
     with pytest.raises(TypeError, match="valid in its own process only"):
         pickle.dumps(vars(b))  # the address cannot travel
 
