@@ -74,3 +74,16 @@ def each_backend(request):
         pytest.skip(f"backend {name!r} is not available here")
     with dc.backend(name):
         yield name
+
+
+@pytest.fixture(autouse=True)
+def _no_backend_selection_left_behind():
+    """Every test leaves the backend selection of the test process as it found it: a command
+    run outside ``cli.main``'s own context (which ``backends.select`` changes for the command
+    only) once left the NumPy backend selected for every test after it."""
+    from deltacomp import backends
+
+    before = (backends._scoped.get(), backends._scoped_threads.get())
+    yield
+    after = (backends._scoped.get(), backends._scoped_threads.get())
+    assert after == before, f"the test left the backend selection {after} (was {before})"

@@ -418,8 +418,12 @@ def _parser():
 
 
 def _run(argv):
+    import contextvars
+
     args = _parser().parse_args(argv)
-    return args.func(args)
+    # in a context of its own, as cli.main runs a command: `export` selects the NumPy backend
+    # for itself, which must not stay selected for the tests after this one
+    return contextvars.copy_context().run(args.func, args)
 
 
 @pytest.mark.parametrize("name,suffix", [("klipper", "cfg"), ("marlin", "gcode"), ("rrf", "g")])
