@@ -928,11 +928,10 @@ def inverse_point_at(q_address, pt):
     """:func:`inverse_point_vec` in place (``pt (3,)`` holds the point, mm, on entry and the
     commanded angles, rad, on return) with the robot's flat table (``3 * NPAR`` float64) given
     by its address (an integer is cheaper to pass than an array), on the outward branch (the
-    default; one argument fewer). ``DeltaRobot.inverse``
-    calls its compiled entry point (:func:`inverse_point_entry`) with the address of its own
-    table (valid while the robot lives; never pickled or copied, see
-    ``DeltaRobot.__getstate__``) on a copy of the caller's point."""
-    if pt.shape[0] != 3:  # the caller checked only ndim == 1: the general path names it
+    default; one argument fewer). ``DeltaRobot.inverse`` calls its compiled entry point
+    (:func:`inverse_point_entry`) with the address of a read-only copy of its table
+    (``geometry._Pin``, which lives with the robot) on a copy of the caller's point."""
+    if pt.shape[0] != 3:  # DeltaRobot.inverse checks too; no caller may read past a shorter pt
         return NOT_A_POINT
     Q = carray(_float64_pointer(q_address), (3 * NPAR,))
     return _inverse_point_xyz(pt[0], pt[1], pt[2], Q, -1.0, pt)  # the outward branch
@@ -945,11 +944,10 @@ def inverse_point_entry():
     """The compiled entry point of :func:`inverse_point_at` for ``(int64 q_address,
     float64[::1] pt (3,))``, compiled (or loaded from the cache) on first use.
 
-    Calling it skips numba's type dispatch (0.38 us against 0.71 us through the dispatcher
-    when the table was an array, for a kernel whose own work is about 0.18 us; the address
-    instead of the array and no sign argument: 0.51-0.54x -> 0.48-0.49x a hand-written scalar
-    inverse, ``benchmarks/bench_single.py``). It checks
-    nothing but the length of ``pt`` (:data:`NOT_A_POINT` if it is not 3): the caller passes
+    Calling it skips numba's type dispatch; the address instead of the array and no sign
+    argument took ``robot.inverse(p)`` from 0.51-0.54x to 0.49-0.51x a hand-written scalar
+    inverse (``benchmarks/bench_single.py``). It checks nothing but the length of ``pt``
+    (:data:`NOT_A_POINT` if it is not 3): the caller passes
     exactly those types (the address of a live robot's flat table; a C-contiguous native
     float64 1-D array, e.g. ``p.copy()`` of a ``p`` whose type, dtype and ndim it checked).
     """
@@ -1645,8 +1643,8 @@ def _unit_arm(x, y, z, th, Q, q):
 def _amp_bound_run(P, TH, Q, out):
     # one robot (Q: 3 chain rows of NPAR), rows of P and TH (n, 3) C-ordered; libm's sin/cos
     # (exact for every angle): this is a threshold test, not a hot polynomial path. Scalars
-    # only: a 9-element scratch array per row (the earlier form) cost 69 ns a row against 39
-    # (16,384 rows of the paper robot, /tmp scratch timing, 2026-12-16)
+    # only: with a 9-element scratch array per row (the earlier form) `ik`'s check took 0.118 s
+    # on 1e6 rows, now 0.056 s with rows_amplification's unmasked path (bench_cli.py --phases)
     n = out.shape[0]
     for k in range(n):
         x, y, z = P[3 * k], P[3 * k + 1], P[3 * k + 2]

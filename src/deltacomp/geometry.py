@@ -57,6 +57,7 @@ _F64 = _kin.F64
 _OUTWARD = "outward"
 _RAISE = "raise"
 _POINT_INVERSE = _kin._backends.POINT_INVERSE  # emptied, never replaced
+_scoped_backend = _kin._backends._scoped.get
 _KERNEL_TABLE_LOCK = threading.Lock()
 
 
@@ -110,7 +111,6 @@ class _KernelTableAddress:
                     d[self.name] = pin.address
         return d[self.name]
 
-_scoped_backend = _kin._backends._scoped.get
 
 __all__ = [
     "MAX_LENGTH_MM",

@@ -122,9 +122,9 @@ def run() -> NoReturn:
     process ends without the interpreter's teardown.
 
     The teardown frees every object one by one (garbage collection over numba's and LLVM's
-    many objects), work that ending the process does at once: 0.17-0.27 s of a 0.6-0.9 s call
-    that loaded the kernels (a process that ran ``robot.solve_inverse`` on 20,000 points, with
-    and without ``os._exit(0)`` at its end, 3 runs each). What the teardown does that matters
+    many objects), work that ending the process does at once: 0.72-0.88 s against 0.56-0.68 s
+    for a process that ran ``robot.solve_inverse`` on 20,000 points (the command in
+    docs/performance.md, "Start-up, teardown"). What the teardown does that matters
     still happens, in the interpreter's order: threading's shutdown (non-daemon threads joined,
     ``concurrent.futures`` pools), the ``atexit`` handlers (temporary folders, Dask), then the
     flush of standard output and error; output files are complete and renamed before

@@ -371,7 +371,7 @@ class ChunkReader:
             return self._arrow(lines, first_line + np.arange(n_lines, dtype=np.int64), names)
         starts = np.empty(n_lines, dtype=np.int64)
         starts[0] = 0
-        starts[1:] = nl[: n_lines - 1] + 1
+        starts[1:] = after
         ends = np.append(nl, len(lines))[:n_lines]  # end of each line's content (its newline)
         first = np.where(ends > starts, a[np.minimum(starts, len(lines) - 1)], 10)
         # lines that may be a comment or a blank row; the rest are data for sure
@@ -463,9 +463,10 @@ class ChunkReader:
             if lines is None:
                 return
             first = self._line
-            # the newlines, once per block: NumPy's compare releases the GIL and is 2-3x
-            # lines.count plus a regular expression for the suspect lines (4 MiB blocks of
-            # bench_cli's points: 2.5-2.7 ms against 4.6-7.3 ms)
+            # the newlines, once per block, in NumPy (which releases the GIL), for the line
+            # numbers and the comment/blank-line test alike; it replaced lines.count plus a
+            # regular expression: the reader alone on 1e6 rows x 6 columns 0.83-0.91 ->
+            # 0.78-0.87 s (benchmarks/bench_io.py --cases read, each tree on PYTHONPATH)
             a = np.frombuffer(lines, dtype=np.uint8)
             nl = np.flatnonzero(a == 10)
             self._line += nl.size
