@@ -363,3 +363,60 @@ def test_products_against_python_integers():
         got = S._mul_shift_all(np.uint64(mv), lo_t[idx], hi_t[idx], j, shift)
         want = [(x * mul) >> j for x in (mv, mv + 2, mv - 1 - int(shift))]
         assert [int(g) for g in got] == want
+
+
+# -- whole CSV lines (csv_lines: the point-file writer's compiled path) ---------------------------
+
+def arrow_lines(columns) -> bytes:
+    """What Arrow's CSV writer makes of the same columns (floats cast to text by Arrow)."""
+    import io
+
+    import pyarrow.csv as pcsv
+
+    cols = [c if isinstance(c, pa.Array) else arrow_text(c) for c in columns]
+    buf = io.BytesIO()
+    pcsv.write_csv(pa.table(cols, names=[f"c{i}" for i in range(len(cols))]), buf,
+                   write_options=pcsv.WriteOptions(include_header=False, quoting_style="none"))
+    return buf.getvalue()
+
+
+@given(st.integers(0, 40), st.lists(st.sampled_from("ft"), min_size=1, max_size=6),
+       st.integers(0, 2**32 - 1))
+def test_csv_lines_equal_arrows_writer(n, kinds, seed):
+    """Any order of float and text columns, texts of any length (empty cells too), sliced
+    arrays (an offset into their buffers): the bytes of Arrow's writer."""
+    rng = np.random.default_rng(seed)
+    columns = []
+    for k in kinds:
+        if k == "f":
+            columns.append(rng.integers(0, 2**64, n, dtype=np.uint64).view(np.float64))
+        else:
+            cells = ["".join(rng.choice(list("ab19.-e x"), rng.integers(0, 6))) for _ in range(n + 3)]
+            columns.append(pa.array(cells, pa.string()).slice(int(rng.integers(0, 4)), n))
+    assert S.csv_lines(columns).tobytes() == arrow_lines(columns)
+
+
+def test_csv_lines_of_typical_point_rows():
+    """Three pass-through text columns and three angle columns, 50,000 rows (a CLI chunk):
+    Arrow's bytes, and each line reads back to the same floats."""
+    rng = np.random.default_rng(7)
+    xyz = rng.uniform(-500, 500, (50_000, 3))
+    texts = [arrow_text(xyz[:, i]) for i in range(3)]
+    theta = [rng.uniform(-180, 180, 50_000) for _ in range(3)]
+    out = S.csv_lines(texts + theta).tobytes()
+    assert out == arrow_lines(texts + theta)
+    back = np.array([[float(v) for v in line.split(",")] for line in out.decode().splitlines()])
+    assert np.array_equal(back, np.column_stack([xyz] + theta))
+
+
+@pytest.mark.parametrize("columns, match", [
+    ([], "at least one column"),
+    ([np.zeros(3), np.zeros(2)], r"column 1 has 2 values, column 0 has 3"),
+    ([np.zeros((3, 1))], r"column 0: expected float64 of shape \(3,\), got float64 of shape \(3, 1\)"),
+    ([np.arange(3)], "got int64"),
+    ([pa.array([1, 2])], "expected a string array without nulls, got int64"),
+    ([pa.array(["a", None])], "with 1 nulls"),
+])
+def test_csv_lines_bad_input(columns, match):
+    with pytest.raises(ValueError, match=match):
+        S.csv_lines(columns)

@@ -160,7 +160,16 @@ def test_the_writer_formats_big_float_columns_compiled_with_arrows_bytes(tmp_pat
     monkeypatch.setattr(stream, "_compiled_formatter", lambda m: calls.append(real(m)) or calls[-1])
     with ChunkWriter(tmp_path / "kernel.csv", list(cols)) as w:
         w.write(cols)
-    assert calls == [True, True]  # both float columns by the kernel (numba is loaded here)
+    assert calls == [True]  # the float columns formatted by the kernel into the lines
+    calls.clear()
+    quoted = dict(cols, k=np.array([f"{i},{i}" for i in range(n)]))  # a cell CSV must quote
+    with ChunkWriter(tmp_path / "quoted.csv", list(quoted)) as w:
+        w.write(quoted)
+    assert calls == [True, True, True]  # asked for the lines, then per float column
+    monkeypatch.setattr(stream, "_compiled_formatter", lambda m: False)
+    with ChunkWriter(tmp_path / "quoted-arrow.csv", list(quoted)) as w:
+        w.write(quoted)
+    assert (tmp_path / "quoted.csv").read_bytes() == (tmp_path / "quoted-arrow.csv").read_bytes()
     monkeypatch.setattr(stream, "_compiled_formatter", lambda m: False)
     with ChunkWriter(tmp_path / "arrow.csv", list(cols)) as w:
         w.write(cols)

@@ -20,7 +20,7 @@ from numba.core.dispatcher import Dispatcher  # noqa: E402
 from deltacomp import _numba_cache  # noqa: E402
 
 # What the subprocess computes: the rotary batched and one-point inverse, the linear family's
-# batched inverse and the Ryu formatter, with the hex of every result's bits.
+# batched inverse and the Ryu formatter (texts and CSV lines), with the hex of every result's bits.
 _CODE = r"""
 import json, sys
 import numpy as np
@@ -36,6 +36,7 @@ with backends.backend("numba"):
     lin = load_robot("printer")
     carriages = lin.inverse(np.random.default_rng(4).uniform(-20, 20, (5000, 3)) + [0.0, 30.0, 0.0])
     text = _shortest.format_shortest(theta[:, 0].copy())
+    lines = _shortest.csv_lines([text, theta[:, 1].copy()])
     t2 = dc.load_robot("paper-table2")
     reached = t2.forward(theta)
     errors = dc.position_error(t2, P, "exact")
@@ -46,7 +47,7 @@ with backends.backend("numba"):
 print(json.dumps({
     "theta": theta.tobytes().hex(), "one": one.tobytes().hex(),
     "carriages": np.asarray(carriages).tobytes().hex(),
-    "text": text.buffers()[2].to_pybytes().hex(),
+    "text": text.buffers()[2].to_pybytes().hex(), "lines": lines.tobytes().hex(),
     "reached": reached.tobytes().hex(), "errors": errors.tobytes().hex(),
     "comp": comp.tobytes().hex(), "jac": jac.tobytes().hex(), "amp": amp.tobytes().hex(),
     "lin_back": lin_back.tobytes().hex(),
@@ -77,7 +78,7 @@ def test_every_kernel_is_made_by_deltacomps_njit():
     found = dict(_kernel_dispatchers())
     # the entry points the library calls are among them (so the scan sees the kernels)
     for name in ("deltacomp._fast._inv_run", "deltacomp._fast.inverse_point_at",
-                 "deltacomp.io._shortest.format_kernel", "deltacomp.linear._kernels.inverse_point_vec"):
+                 "deltacomp.io._shortest.write_texts", "deltacomp.linear._kernels.inverse_point_vec"):
         assert name in found, name
     plain = [name for name, d in found.items() if not _numba_cache.loads_without_refresh(d)]
     assert not plain, f"made by numba.njit, not deltacomp._numba_cache.njit: {plain}"

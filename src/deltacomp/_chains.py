@@ -7,6 +7,7 @@ never from each other in a cycle.
 
 from __future__ import annotations
 
+import sys
 from typing import NamedTuple
 
 import numpy as np
@@ -38,7 +39,9 @@ def as_real_array(x: object, name: str) -> NDArray[np.float64]:
         ``x`` is a ragged nested sequence.
     """
     if type(x) is not np.ndarray:
-        if isinstance(x, np.ma.MaskedArray):
+        # a masked array exists only once numpy.ma is imported: asking np.ma before would import
+        # it (~8 ms of every command's start-up)
+        if "numpy.ma" in sys.modules and isinstance(x, np.ma.MaskedArray):
             nmask = int(np.ma.getmaskarray(x).sum())
             if nmask:
                 raise ArrayTypeError(

@@ -65,17 +65,33 @@ def parse_number(cell: str) -> float:
 ASCII_SPACE = " \t\n\r\x0b\x0c\x1c\x1d\x1e\x1f"
 
 
+def arrow_cast(values, target):
+    """``pyarrow.compute.cast(values, target)`` (a safe cast) without importing
+    ``pyarrow.compute``: the same kernel, called through ``pyarrow._compute``, whose Python layer
+    ``pyarrow.compute`` generates a wrapper for every compute function when imported (~30 ms of a
+    point-file command's start-up on the 2-core Xeon VM: ``python -X importtime``). Falls back
+    to ``pyarrow.compute`` should that module move."""
+    try:
+        from pyarrow._compute import CastOptions, call_function
+    except ImportError:  # pragma: no cover - another pyarrow layout
+        import pyarrow.compute as pc
+
+        return pc.cast(values, target)
+    return call_function("cast", [values], CastOptions.safe(target))
+
+
 def fast_floats(cells) -> "NDArray[np.float64] | None":
     """An Arrow string array parsed as float64 by Arrow's exact parser (fast_float), with the
     grammar of :func:`parse_number` (tested to agree cell by cell); None if some cell is not a
     number (the caller then names it in Python)."""
     import pyarrow as pa
-    import pyarrow.compute as pc
 
     try:
-        return np.asarray(pc.cast(cells, pa.float64()), dtype=np.float64)
+        return np.asarray(arrow_cast(cells, pa.float64()), dtype=np.float64)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
         pass
+    import pyarrow.compute as pc
+
     try:
         return np.asarray(pc.cast(pc.utf8_trim(cells, ASCII_SPACE), pa.float64()), dtype=np.float64)
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):

@@ -24,13 +24,13 @@ The layout
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from .._numba_cache import njit
 from numpy.typing import NDArray
 
-__all__ = ["format_shortest", "MAX_BYTES_PER_VALUE", "text_buffer_bytes"]
+__all__ = ["format_shortest", "csv_lines", "MAX_BYTES_PER_VALUE", "text_buffer_bytes"]
 
 #: The longest text of one value: ``-0.00000`` + 17 digits (``-1.2345678901234567e-308`` is 24).
 MAX_BYTES_PER_VALUE = 25
@@ -338,141 +338,175 @@ def _decimal_length(v: np.uint64) -> int:
 
 
 @njit(**_OPTS)
-def format_kernel(bits: NDArray[np.uint64], offsets: NDArray[np.int32],
-                  data: NDArray[np.uint8]) -> int:
-    """Write the texts of ``bits`` (float64 viewed as uint64) one after the other.
+def write_texts(bits: NDArray[np.uint64], kinds: NDArray[np.int64],
+                text_offsets: NDArray[np.int64], text_data: NDArray[np.uint8], lines: bool,
+                offsets: NDArray[np.int32], data: NDArray[np.uint8]) -> int:
+    """Write the rows of a table of float and text columns: the floats' shortest texts, the text
+    cells copied, as separate texts (Arrow's string layout) or as CSV lines.
 
     Parameters
     ----------
-    bits : ndarray of uint64, shape (n,)
-        The IEEE bit patterns of the values.
-    offsets : ndarray of int32, shape (n + 1,)
-        Filled with Arrow's offsets: value ``i`` is ``data[offsets[i]:offsets[i + 1]]``.
-    data : ndarray of uint8, shape (>= 25 n,)
-        The text bytes (ASCII).
+    bits : ndarray of uint64, shape (kf, n)
+        The IEEE bit patterns (float64 viewed as uint64) of the float columns, one a row.
+    kinds : ndarray of int64, shape (k,)
+        The columns of a row, in order: ``j >= 0`` is float column ``j`` (``bits[j]``), ``j < 0``
+        text column ``-1 - j``.
+    text_offsets : ndarray of int64, shape (kt, n + 1)
+        Cell ``r`` of text column ``t`` is ``text_data[text_offsets[t, r]:text_offsets[t, r + 1]]``;
+        its shape gives ``n`` also without text columns (``kt = 0``).
+    text_data : ndarray of uint8
+        The text columns' bytes.
+    lines : bool
+        True: CSV lines, ``,`` between the columns and ``\\n`` after each row (``offsets`` is not
+        written); False: the texts one after the other, ``offsets`` Arrow's offsets of the
+        ``n * k`` texts in row order (text ``i`` is ``data[offsets[i]:offsets[i + 1]]``).
+    offsets : ndarray of int32, shape (n k + 1,), or (1,) for lines
+    data : ndarray of uint8, shape (>= 25 n kf + the text bytes + n k,)
+        The text bytes (ASCII for the floats).
 
     Returns
     -------
     int
-        The number of bytes written, ``offsets[n]``.
+        The number of bytes written.
 
     Notes
     -----
     Every store into ``data`` is in this one function: an array passed to a helper (inlined or
     not) costs two atomic reference-count updates a value in numba (measured: ~12 % of the
-    time), so the helpers only compute numbers.
+    time), so the helpers only compute numbers. One kernel for both layouts: the bytes of a float
+    are the same in a line and in a string array.
     """
     # positions are unsigned: numba then adds no wrap-around of negative indices to the
     # stores (measured: ~4 ns a number)
     pos = _U0
     offsets[0] = 0
-    for i in range(bits.shape[0]):
-        b = bits[i]
-        step = b >> _U63  # 1 if negative
-        ieee_m = b & _M52
-        ieee_e = int((b >> _U52) & _M11)
-        # always write a '-' and step over it only if negative: the sign of random data is a
-        # branch the CPU cannot predict
-        data[pos] = 45
-        if ieee_e == 0x7FF:
-            if ieee_m != _U0:  # any NaN, whatever its sign and payload
-                data[pos] = 110
-                data[pos + _U1] = 97
-                data[pos + _U2] = 110
-            else:
-                pos += step
-                data[pos] = 105
-                data[pos + _U1] = 110
-                data[pos + _U2] = 102
-            pos += _U3
-        elif ieee_e == 0 and ieee_m == _U0:
-            pos += step
-            data[pos] = 48
-            pos += _U1
-        else:
-            pos += step
-            if ieee_e == 0:
-                m2 = ieee_m
-                e2 = 1 - 1023 - 52
-            else:
-                m2 = ieee_m | (_U1 << _U52)
-                e2 = ieee_e - 1023 - 52
-            mm_shift = _U1 if (ieee_m != _U0 or ieee_e <= 1) else _U0
-            v, e = _shortest(m2, e2, mm_shift)
-            k = _decimal_length(v)
-            E = e + k - 1
-            # the layout: [0.000] d1..dk with a '.' before the last nfrac digits, then
-            # e zeros (a plain integer) or the exponent
-            plain = -6 <= E < 10
-            if plain and E < 0:  # 0.000ddd
-                data[pos] = 48
-                data[pos + _U1] = 46
-                pos += _U2
-                for _ in range(-E - 1):
-                    data[pos] = 48
+    ncol = kinds.shape[0]
+    for i in range(text_offsets.shape[1] - 1):
+        for at in range(ncol):  # (the float text below uses c, k, e, v, p, r, x)
+            col = kinds[at]
+            if col < 0:
+                t = -1 - col
+                q = np.uint64(text_offsets[t, i])
+                q_end = np.uint64(text_offsets[t, i + 1])
+                while q < q_end:  # unsigned, as pos: no wrap-around of negative indices
+                    data[pos] = text_data[q]
                     pos += _U1
-                nfrac = 0
-            elif plain:
-                nfrac = -e if e < 0 else 0
+                    q += _U1
             else:
-                nfrac = k - 1
-            # the digits from the last, two per division (a pair table), the point on the way
-            end = pos + np.uint64(k + (1 if nfrac > 0 else 0))
-            p = end
-            c = nfrac
-            while c >= 2:
-                r = v % _U100
-                v //= _U100
-                p -= _U2
-                data[p] = _PAIRS[r, 0]
-                data[p + _U1] = _PAIRS[r, 1]
-                c -= 2
-            if c == 1:
-                p -= _U1
-                data[p] = _U48 + v % _U10
-                v //= _U10
-            if nfrac > 0:
-                p -= _U1
-                data[p] = 46  # '.'
-            while v >= _U100:
-                r = v % _U100
-                v //= _U100
-                p -= _U2
-                data[p] = _PAIRS[r, 0]
-                data[p + _U1] = _PAIRS[r, 1]
-            if v >= _U10:
-                data[p - _U2] = _PAIRS[v, 0]
-                data[p - _U1] = _PAIRS[v, 1]
-            else:
-                data[p - _U1] = _U48 + v
-            pos = end
-            if plain:
-                for _ in range(e):  # none unless an integer with trailing zeros
-                    data[pos] = 48
-                    pos += _U1
-            else:
-                data[pos] = 101  # 'e'
-                data[pos + _U1] = 43 if E >= 0 else 45  # '+', '-'
-                pos += _U2
-                x = np.uint64(E if E >= 0 else -E)
-                if x >= _U100:
-                    data[pos] = _U48 + x // _U100
-                    x %= _U100
-                    data[pos + _U1] = _PAIRS[x, 0]
-                    data[pos + _U2] = _PAIRS[x, 1]
+                b = bits[col, i]
+                step = b >> _U63  # 1 if negative
+                ieee_m = b & _M52
+                ieee_e = int((b >> _U52) & _M11)
+                # always write a '-' and step over it only if negative: the sign of random
+                # data is a branch the CPU cannot predict
+                data[pos] = 45
+                if ieee_e == 0x7FF:
+                    if ieee_m != _U0:  # any NaN, whatever its sign and payload
+                        data[pos] = 110
+                        data[pos + _U1] = 97
+                        data[pos + _U2] = 110
+                    else:
+                        pos += step
+                        data[pos] = 105
+                        data[pos + _U1] = 110
+                        data[pos + _U2] = 102
                     pos += _U3
-                elif x >= _U10:
-                    data[pos] = _PAIRS[x, 0]
-                    data[pos + _U1] = _PAIRS[x, 1]
-                    pos += _U2
-                else:
-                    data[pos] = _U48 + x
+                elif ieee_e == 0 and ieee_m == _U0:
+                    pos += step
+                    data[pos] = 48
                     pos += _U1
-        offsets[i + 1] = pos
+                else:
+                    pos += step
+                    if ieee_e == 0:
+                        m2 = ieee_m
+                        e2 = 1 - 1023 - 52
+                    else:
+                        m2 = ieee_m | (_U1 << _U52)
+                        e2 = ieee_e - 1023 - 52
+                    mm_shift = _U1 if (ieee_m != _U0 or ieee_e <= 1) else _U0
+                    v, e = _shortest(m2, e2, mm_shift)
+                    k = _decimal_length(v)
+                    E = e + k - 1
+                    # the layout: [0.000] d1..dk with a '.' before the last nfrac digits, then
+                    # e zeros (a plain integer) or the exponent
+                    plain = -6 <= E < 10
+                    if plain and E < 0:  # 0.000ddd
+                        data[pos] = 48
+                        data[pos + _U1] = 46
+                        pos += _U2
+                        for _ in range(-E - 1):
+                            data[pos] = 48
+                            pos += _U1
+                        nfrac = 0
+                    elif plain:
+                        nfrac = -e if e < 0 else 0
+                    else:
+                        nfrac = k - 1
+                    # the digits from the last, two per division (a pair table), the point on the way
+                    end = pos + np.uint64(k + (1 if nfrac > 0 else 0))
+                    p = end
+                    c = nfrac
+                    while c >= 2:
+                        r = v % _U100
+                        v //= _U100
+                        p -= _U2
+                        data[p] = _PAIRS[r, 0]
+                        data[p + _U1] = _PAIRS[r, 1]
+                        c -= 2
+                    if c == 1:
+                        p -= _U1
+                        data[p] = _U48 + v % _U10
+                        v //= _U10
+                    if nfrac > 0:
+                        p -= _U1
+                        data[p] = 46  # '.'
+                    while v >= _U100:
+                        r = v % _U100
+                        v //= _U100
+                        p -= _U2
+                        data[p] = _PAIRS[r, 0]
+                        data[p + _U1] = _PAIRS[r, 1]
+                    if v >= _U10:
+                        data[p - _U2] = _PAIRS[v, 0]
+                        data[p - _U1] = _PAIRS[v, 1]
+                    else:
+                        data[p - _U1] = _U48 + v
+                    pos = end
+                    if plain:
+                        for _ in range(e):  # none unless an integer with trailing zeros
+                            data[pos] = 48
+                            pos += _U1
+                    else:
+                        data[pos] = 101  # 'e'
+                        data[pos + _U1] = 43 if E >= 0 else 45  # '+', '-'
+                        pos += _U2
+                        x = np.uint64(E if E >= 0 else -E)
+                        if x >= _U100:
+                            data[pos] = _U48 + x // _U100
+                            x %= _U100
+                            data[pos + _U1] = _PAIRS[x, 0]
+                            data[pos + _U2] = _PAIRS[x, 1]
+                            pos += _U3
+                        elif x >= _U10:
+                            data[pos] = _PAIRS[x, 0]
+                            data[pos + _U1] = _PAIRS[x, 1]
+                            pos += _U2
+                        else:
+                            data[pos] = _U48 + x
+                            pos += _U1
+            if lines:
+                data[pos] = 44 if at < ncol - 1 else 10  # ',' or '\n'
+                pos += _U1
+            else:
+                offsets[i * ncol + at + 1] = pos
     return int(pos)
 
 
-# -- the Python entry point ---------------------------------------------------------------------
+# -- the Python entry points --------------------------------------------------------------------
+
+_FLOAT_ONLY = np.zeros(1, np.int64)  # one float column
+_NO_TEXT = np.zeros(0, np.uint8)
+
 
 def text_buffer_bytes(n: int, limit: int | None = None) -> int:
     """The worst-case data buffer of ``n`` texts, refused if int32 offsets cannot address it.
@@ -541,8 +575,75 @@ def format_shortest(values: NDArray[np.float64] | Any) -> Any:
     # buffer, which would keep the whole worst case alive with the array)
     offsets = pa.allocate_buffer(4 * (n + 1))
     data = pa.allocate_buffer(size, resizable=True)
-    used = format_kernel(bits, np.frombuffer(offsets, dtype=np.int32),
-                         np.frombuffer(data, dtype=np.uint8))
+    used = write_texts(bits.reshape(1, n), _FLOAT_ONLY, np.zeros((0, n + 1), np.int64), _NO_TEXT,
+                       False, np.frombuffer(offsets, dtype=np.int32),
+                       np.frombuffer(data, dtype=np.uint8))
     # the numpy views above are gone: resizing may move the memory
     data.resize(used)
     return pa.StringArray.from_buffers(n, offsets, data)
+
+
+def csv_lines(columns: Sequence[Any]) -> NDArray[np.uint8]:
+    """The CSV lines of a table none of whose cells needs quotes: ``,`` between the cells and
+    ``\\n`` after each row, the float columns' cells their shortest round-trip texts (the bytes of
+    :func:`format_shortest`), the text columns' copied.
+
+    Parameters
+    ----------
+    columns : sequence of (ndarray of float64, shape (n,)) or pyarrow.StringArray of length n
+        The columns in order; text without nulls, and none of its cells may need quotes (the
+        caller's check: they are copied as they are).
+
+    Returns
+    -------
+    ndarray of uint8, shape (bytes,)
+        The lines' bytes (ASCII for the numbers).
+
+    Raises
+    ------
+    ValueError
+        If the columns are not all of one length ``n``, a float column is not 1-D float64 or a
+        text column is not a pyarrow string array without nulls.
+    """
+    import pyarrow as pa
+
+    if not columns:
+        raise ValueError("csv_lines: expected at least one column, got none")
+    n = len(columns[0])
+    kinds = np.empty(len(columns), np.int64)
+    floats, texts = [], []
+    for c, col in enumerate(columns):
+        if len(col) != n:
+            raise ValueError(f"csv_lines: column {c} has {len(col)} values, column 0 has {n}")
+        if isinstance(col, pa.Array):
+            if not pa.types.is_string(col.type) or col.null_count:
+                raise ValueError(f"csv_lines: column {c}: expected a string array without nulls, "
+                                 f"got {col.type} with {col.null_count} nulls")
+            kinds[c] = -1 - len(texts)
+            texts.append(col)
+        else:
+            arr = np.asarray(col)
+            if arr.ndim != 1 or arr.dtype != np.float64:
+                raise ValueError(f"csv_lines: column {c}: expected float64 of shape ({n},), got "
+                                 f"{arr.dtype} of shape {arr.shape}")
+            kinds[c] = len(floats)
+            floats.append(arr)
+    bits = np.empty((len(floats), n), np.float64)
+    for j, arr in enumerate(floats):
+        bits[j] = arr
+    text_offsets = np.empty((len(texts), n + 1), np.int64)
+    parts, base = [], 0
+    for t, col in enumerate(texts):
+        buf = col.buffers()
+        offs = np.frombuffer(buf[1], dtype=np.int32)[col.offset: col.offset + n + 1]
+        lo, hi = int(offs[0]), int(offs[-1])
+        text_offsets[t] = offs
+        text_offsets[t] += base - lo
+        parts.append(np.frombuffer(buf[2], dtype=np.uint8)[lo:hi] if hi > lo else _NO_TEXT)
+        base += hi - lo
+    text_data = np.concatenate(parts) if parts else _NO_TEXT
+    # sized before it is made: every float at its longest, every cell's separator
+    data = np.empty(base + n * (MAX_BYTES_PER_VALUE * len(floats) + len(columns)), np.uint8)
+    used = write_texts(bits.view(np.uint64), kinds, text_offsets, text_data, True,
+                       np.zeros(1, np.int32), data)
+    return data[:used]

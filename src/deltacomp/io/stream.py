@@ -47,6 +47,7 @@ from ._atomic import AtomicOutput, CommitOnExit, _named
 from ._read import (
     MAX_CELL_CHARS,
     READ_BLOCK_BYTES,
+    arrow_cast,
     check_block,
     check_cells,
     check_header,
@@ -147,13 +148,14 @@ def _floats(source: str, col: Any, name: str, where, allow_nan: bool) -> NDArray
     """One column as float64: Arrow's exact parser (fast_float) first; whitespace around a
     number is allowed; the first bad cell is found (in Python, only then) and named."""
     import pyarrow as pa
-    import pyarrow.compute as pc
 
     if col.null_count:
+        import pyarrow.compute as pc
+
         i = int(np.flatnonzero(np.asarray(pc.is_null(col)))[0])
         raise InputFileError(f"{where(i)}, column '{name}': empty cell (null) is not a number")
     if pa.types.is_floating(col.type) or pa.types.is_integer(col.type):
-        v = np.asarray(pc.cast(col, pa.float64()), dtype=np.float64)
+        v = np.asarray(arrow_cast(col, pa.float64()), dtype=np.float64)
     else:
         if not pa.types.is_string(col.type) and not pa.types.is_large_string(col.type):
             raise InputFileError(f"{source}: column '{name}' has type {col.type}, not numbers")
@@ -351,13 +353,14 @@ class ChunkReader:
                 continue
             self._carried = check_block(self.source, block, self._line + self._pending.count(b"\n"),
                                         self._carried)
-            data = self._pending + block
-            cut = data.rfind(b"\n") + 1
+            cut = block.rfind(b"\n") + 1
             if cut == 0:
-                self._pending = data
+                self._pending += block
                 continue
-            self._pending = data[cut:]
-            return data[:cut]
+            # one copy of the block (a slice and a concatenation were two)
+            data = b"".join((self._pending, memoryview(block)[:cut]))
+            self._pending = block[cut:]
+            return data
 
     def _parse(self, lines: bytes, first_line: int, a: NDArray[np.uint8],
                nl: NDArray[np.intp]) -> tuple[Any, NDArray[np.int64]]:
@@ -402,7 +405,7 @@ class ChunkReader:
             return pa.table({n: pa.array([], pa.string()) for n in names}).rename_columns(self.columns), line_numbers
         try:
             table = pcsv.read_csv(
-                io.BytesIO(body),
+                pa.BufferReader(body),
                 read_options=pcsv.ReadOptions(column_names=names, use_threads=False),
                 parse_options=pcsv.ParseOptions(newlines_in_values=False, ignore_empty_lines=False),
                 convert_options=pcsv.ConvertOptions(
@@ -443,12 +446,12 @@ class ChunkReader:
                              f"not valid CSV ({msg})")
 
     def _check_cell_lengths(self, table: Any, line_numbers: NDArray[np.int64]) -> None:
-        import pyarrow.compute as pc
-
         for name in table.column_names:
             col = table.column(name)
             if _max_bytes(col) <= MAX_CELL_CHARS:  # bytes >= characters: no cell is too long
                 continue
+            import pyarrow.compute as pc
+
             n = pc.utf8_length(col)
             m = pc.max(n).as_py()
             if m is not None and m > MAX_CELL_CHARS:
@@ -627,6 +630,21 @@ def _plain(col: Any) -> bool:
 FORMAT_KERNEL_MIN = 1 << 14
 
 
+#: Rows a compiled line write formats at a time (:meth:`ChunkWriter._write_lines`): its buffer
+#: is about ``rows * (the row's text + 26 bytes a float)``, ~10 MB for 6 columns.
+LINES_ROWS = 1 << 16
+
+
+def _float_values(values: Any) -> bool:
+    """Whether a column to write is floating point without missing values (NumPy or Arrow)."""
+    import pyarrow as pa
+
+    if isinstance(values, (pa.Array, pa.ChunkedArray)):
+        return pa.types.is_floating(values.type) and not values.null_count
+    kind = getattr(values, "dtype", None)
+    return kind is not None and kind.kind == "f" and getattr(values, "ndim", 0) == 1
+
+
 def _compiled_formatter(n: int) -> bool:
     """Whether to format ``n`` floats with the compiled formatter: never a reason to import
     numba (a command on the NumPy path keeps its start-up), nor under ``DELTACOMP_NO_NUMBA``."""
@@ -640,9 +658,11 @@ def _compiled_formatter(n: int) -> bool:
 def _empty_for_null(text: Any) -> Any:
     """Missing values (a Parquet column's nulls) as empty cells: a null joined into a line would
     make the whole line null, and the row would be dropped."""
+    if not text.null_count:
+        return text
     import pyarrow.compute as pc
 
-    return pc.fill_null(text, "") if text.null_count else text
+    return pc.fill_null(text, "")
 
 
 def _as_text(values: Any, name: str) -> Any:
@@ -655,7 +675,6 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
     """:func:`_as_text` and whether the text certainly has no quoted cell (numbers and
     booleans never need quotes: no second scan of their text)."""
     import pyarrow as pa
-    import pyarrow.compute as pc
 
     if isinstance(values, pa.ChunkedArray):
         values = values.combine_chunks()
@@ -666,7 +685,10 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
         if arr.dtype.kind in "fc":
             if arr.dtype.kind == "c":
                 raise ValueError(f"column '{name}': complex values cannot be written")
-            values = pa.array(arr.astype(np.float64, copy=False))
+            # from the buffer: pa.array would import numpy.ma to ask whether it is masked
+            # (~10 ms of a small file's command; numba, when it runs, imports it anyway)
+            arr = np.ascontiguousarray(arr, dtype=np.float64)
+            values = pa.Array.from_buffers(pa.float64(), len(arr), [None, pa.py_buffer(arr)])
         elif arr.dtype.kind in "iub":
             values = pa.array(arr)
         elif arr.dtype.kind == "U":
@@ -679,20 +701,21 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
     if pa.types.is_floating(values.type):
         # shortest round-trip digits (double-conversion); never needs quotes
         if not pa.types.is_float64(values.type):
-            values = pc.cast(values, pa.float64())
+            values = arrow_cast(values, pa.float64())
         if _compiled_formatter(len(values)) and not values.null_count:
             from ._shortest import format_shortest
 
             return format_shortest(values.to_numpy(zero_copy_only=False)), True
-        return _empty_for_null(pc.cast(values, pa.string())), True
+        return _empty_for_null(arrow_cast(values, pa.string())), True
     if pa.types.is_integer(values.type) or pa.types.is_boolean(values.type):
-        return _empty_for_null(pc.cast(values, pa.string())), True
+        return _empty_for_null(arrow_cast(values, pa.string())), True
     if not pa.types.is_string(values.type):
-        values = pc.cast(values, pa.string())
-    if values.null_count:
-        values = pc.fill_null(values, "")
+        values = arrow_cast(values, pa.string())
+    values = _empty_for_null(values)
     if _plain(values):
         return values, True
+    import pyarrow.compute as pc
+
     needs = pc.match_substring_regex(values, _NEEDS_QUOTES)
     if pc.any(needs).as_py():
         quoted = pc.binary_join_element_wise(
@@ -789,7 +812,7 @@ class ChunkWriter(CommitOnExit):
 
     def _write(self, data: Mapping[str, Any], n: int) -> None:
         import pyarrow as pa
-        import pyarrow.compute as pc
+
         if self.parquet:
             import pyarrow.parquet as pq
 
@@ -802,14 +825,19 @@ class ChunkWriter(CommitOnExit):
                 schema = table.schema.with_metadata(meta) if meta else table.schema
                 self._pq = pq.ParquetWriter(self._out.file, schema)
             self._pq.write_table(table.cast(self._pq.schema))
-        else:
+        elif not self._write_lines(data, n):
+            # (pyarrow.compute is imported only where it is needed: ~30 ms of start-up)
             texts = [_text_and_plain(data[c], c) for c in self.columns]
             cols = [t for t, _ in texts]
             plain = all(p for _, p in texts)
             if len(cols) == 1:  # an empty single cell would read back as a blank line
+                import pyarrow.compute as pc
+
                 cols[0] = pc.if_else(pc.equal(cols[0], ""), "\"\"", cols[0])
                 plain = _plain(cols[0])
             if not plain:
+                import pyarrow.compute as pc
+
                 # some cells are quoted: join the final text row by row in Arrow
                 line = cols[0] if len(cols) == 1 else pc.binary_join_element_wise(*cols, ",")
                 line = pc.binary_join_element_wise(line, "", "\n")  # each row + "\n"
@@ -824,6 +852,35 @@ class ChunkWriter(CommitOnExit):
                                self._out.file, write_options=pcsv.WriteOptions(
                                    include_header=False, quoting_style="none"))  # eol: "\n"
         self.rows_written += n
+
+    def _write_lines(self, data: Mapping[str, Any], n: int) -> bool:
+        """Write CSV rows with the compiled formatter when it applies (numba loaded, at least
+        :data:`FORMAT_KERNEL_MIN` floats, no cell to quote): the float columns formatted straight
+        into the lines, the other cells copied in (the bytes of Arrow's writer, without its
+        string arrays of the floats and its join). False if it does not apply (nothing written)."""
+        import pyarrow as pa
+
+        floats = [c for c in self.columns if _float_values(data[c])]
+        if not floats or not _compiled_formatter(n * len(floats)):
+            return False
+        cols = []
+        for c in self.columns:
+            v = data[c]
+            if c in floats:
+                v = np.asarray(v.combine_chunks() if isinstance(v, pa.ChunkedArray) else v)
+                if v.dtype != np.float64:
+                    v = v.astype(np.float64)
+            else:
+                v, plain = _text_and_plain(v, c)
+                if not plain:
+                    return False
+            cols.append(v)
+        from ._shortest import csv_lines  # (a float's text is never empty: no '""' to write)
+
+        for lo in range(0, n, LINES_ROWS):
+            part = [col[lo:lo + LINES_ROWS] for col in cols]
+            self._out.file.write(memoryview(csv_lines(part)))
+        return True
 
     def commit(self) -> None:
         """Finish the file and put it into place."""
