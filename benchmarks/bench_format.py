@@ -16,6 +16,18 @@ kernel  ``deltacomp.io._shortest.format_shortest(x)`` -> ``pyarrow.StringArray``
 cast    ``pyarrow.compute.cast(pa.array(x), pa.string())`` (what ``io.ChunkWriter`` calls today)
 repr    ``[repr(v) for v in x.tolist()]`` (Python's shortest digits; another layout)
 
+``--lines`` times whole CSV rows instead, as ``deltacomp ik`` writes them: three pass-through
+text columns (Arrow's text of uniform -500..500 mm) and three float columns (the data set, as
+``(n/3, 3)``), per ``--chunk`` rows (default 16,384, the CLI's chunk), by
+
+lines   ``deltacomp.io._shortest.csv_lines`` (the floats formatted straight into the lines, the
+        texts copied in: what ``io.ChunkWriter`` does when numba is loaded)
+joined  ``format_shortest`` per float column, then Arrow's CSV writer joining the six columns
+        (what it did before)
+arrow   Arrow's cast of the floats, then its CSV writer (without numba)
+
+each into an in-memory ``io.BytesIO``, checked byte-identical first; reported per row.
+
 With ``--chunk K`` the array is formatted in slices of K values, as the point-file writer does
 (``ChunkWriter``'s default chunk is 2**16 rows), each slice's result dropped before the next.
 Before timing, the kernel's texts are checked equal to the cast's (the benchmark stops if not).
@@ -75,6 +87,50 @@ def methods(chunk: int) -> dict:
     }
 
 
+def line_methods(chunk: int) -> dict:
+    import io
+
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as pcsv
+
+    from deltacomp.io._shortest import csv_lines, format_shortest
+
+    options = pcsv.WriteOptions(include_header=False, quoting_style="none")
+
+    def arrow_join(cols):
+        buf = io.BytesIO()
+        pcsv.write_csv(pa.table(cols, names=[f"c{i}" for i in range(len(cols))]), buf,
+                       write_options=options)
+        return buf.getvalue()
+
+    def each_chunk(f):
+        def run(case):
+            texts, theta = case
+            out = io.BytesIO()
+            for i in range(0, len(theta), chunk):
+                out.write(f([t.slice(i, chunk) for t in texts], theta[i:i + chunk]))
+            return out.getvalue()
+        return run
+
+    return {
+        "lines": each_chunk(lambda t, th: memoryview(csv_lines(t + [th[:, j].copy() for j in range(3)]))),
+        "joined": each_chunk(lambda t, th: arrow_join(t + [format_shortest(th[:, j]) for j in range(3)])),
+        "arrow": each_chunk(lambda t, th: arrow_join(
+            t + [pc.cast(pa.array(th[:, j].copy()), pa.string()) for j in range(3)])),
+    }
+
+
+def line_case(x: np.ndarray) -> tuple:
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    rows = len(x) // 3
+    xyz = np.random.default_rng(1).uniform(-500.0, 500.0, (rows, 3))
+    texts = [pc.cast(pa.array(xyz[:, j].copy()), pa.string()) for j in range(3)]
+    return texts, x[: 3 * rows].reshape(rows, 3)
+
+
 def check_equal(x: np.ndarray) -> None:
     import pyarrow as pa
     import pyarrow.compute as pc
@@ -92,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunk", type=int, default=0,
                     help="format in slices of this many values (default 0: the whole array)")
     ap.add_argument("--skip-repr", action="store_true", help="leave out repr (the slowest)")
+    ap.add_argument("--lines", action="store_true",
+                    help="time whole CSV rows (3 text + 3 float columns) instead of one column")
     ap.add_argument("--json", type=Path, help="also write the results here")
     args = ap.parse_args(argv)
     n = int(args.n)
@@ -103,12 +161,26 @@ def main(argv: list[str] | None = None) -> int:
     warm_s = time.perf_counter() - t0
 
     sets = data_sets(n)
-    meths = methods(args.chunk)
+    if args.lines:
+        chunk = args.chunk or 16_384
+        meths = line_methods(chunk)
+        sets = {name: line_case(x) for name, x in sets.items()}
+        per = len(next(iter(sets.values()))[1])  # rows
+        first = "lines"
+    else:
+        meths = methods(args.chunk)
+        per = n
+        first = "kernel"
     if args.skip_repr:
-        del meths["repr"]
+        meths.pop("repr", None)
     results: dict = {}
     for name, x in sets.items():
-        check_equal(x)
+        if args.lines:
+            outs = {m: f(x) for m, f in meths.items()}
+            if len(set(outs.values())) != 1:
+                raise SystemExit("bench_format: the line writers' bytes differ: not timed")
+        else:
+            check_equal(x)
         wall: dict[str, list[float]] = {m: [] for m in meths}
         cpu: dict[str, list[float]] = {m: [] for m in meths}
         for _ in range(args.repeat):
@@ -118,19 +190,20 @@ def main(argv: list[str] | None = None) -> int:
                 cpu[m].append(time.thread_time() - t_c)
                 wall[m].append(time.perf_counter() - t_w)
                 del out
-        res = {m: {"wall_ns": statistics.median(wall[m]) / n * 1e9,
-                   "cpu_ns": statistics.median(cpu[m]) / n * 1e9} for m in meths}
+        res = {m: {"wall_ns": statistics.median(wall[m]) / per * 1e9,
+                   "cpu_ns": statistics.median(cpu[m]) / per * 1e9} for m in meths}
         for m in meths:
-            if m != "kernel":
-                res[m]["wall_ratio_to_kernel"] = res[m]["wall_ns"] / res["kernel"]["wall_ns"]
-                res[m]["cpu_ratio_to_kernel"] = res[m]["cpu_ns"] / res["kernel"]["cpu_ns"]
+            if m != first:
+                res[m]["wall_ratio_to_kernel"] = res[m]["wall_ns"] / res[first]["wall_ns"]
+                res[m]["cpu_ratio_to_kernel"] = res[m]["cpu_ns"] / res[first]["cpu_ns"]
         results[name] = res
 
     report = {
         "machine": {"cpu": cpu_model(), "logical_cpus": os.cpu_count(),
                     "platform": platform.platform(), "python": platform.python_version(),
                     "loadavg_before": load_before, "loadavg_after": os.getloadavg()},
-        "n": n, "repeat": args.repeat, "chunk": args.chunk,
+        "n": n, "repeat": args.repeat, "chunk": args.chunk, "lines": args.lines,
+        "per": "row (3 text + 3 float cells)" if args.lines else "number",
         "kernel_warm_s": warm_s, "results": results,
     }
     m = report["machine"]
@@ -138,9 +211,11 @@ def main(argv: list[str] | None = None) -> int:
           f"Python {m['python']}")
     print(f"load average before {tuple(round(v, 2) for v in m['loadavg_before'])}, "
           f"after {tuple(round(v, 2) for v in m['loadavg_after'])}")
-    print(f"n = {n} doubles a data set, {args.repeat} interleaved repeats, "
-          f"chunk {args.chunk or 'whole array'}; kernel warm-up {warm_s:.2f} s; medians:")
-    print(f"{'data':8} {'method':7} {'wall ns/num':>12} {'cpu ns/num':>11} {'wall x':>7} {'cpu x':>6}")
+    unit = "row" if args.lines else "num"
+    print(f"n = {n} doubles a data set{f' ({per} rows)' if args.lines else ''}, {args.repeat} "
+          f"interleaved repeats, chunk {chunk if args.lines else (args.chunk or 'whole array')}; "
+          f"kernel warm-up {warm_s:.2f} s; medians (x: against {first}):")
+    print(f"{'data':8} {'method':7} {'wall ns/' + unit:>12} {'cpu ns/' + unit:>11} {'wall x':>7} {'cpu x':>6}")
     for name, res in results.items():
         for meth, r in res.items():
             rw = f"{r['wall_ratio_to_kernel']:.2f}" if "wall_ratio_to_kernel" in r else "1"

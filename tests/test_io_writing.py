@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import deltacomp as dc
@@ -401,3 +402,27 @@ def test_a_disk_fault_inside_an_output_folder_names_the_target(tmp_path):
             raise OSError(errno.ENOSPC, "No space left on device", str(folder.path / "a.csv"))
     assert info.value.filename == str(target / "a.csv") and info.value.errno == errno.ENOSPC
     assert names(tmp_path) == []
+
+
+@pytest.mark.parametrize("values", [
+    np.array([True, False, True] * 7),  # 21 bits: a partial last byte
+    np.arange(-3, 4, dtype=np.int8),
+    np.array([1, 2**40, -5], dtype=">i8"),  # byte-swapped (pa.array refuses these)
+    np.arange(9, dtype=np.uint16)[::2],  # strided
+    np.array([1.5, -2.0, np.inf, np.nan], dtype=np.float32),
+    np.array([], dtype=bool),
+    np.where(np.array([True, False]), "true", "false"),
+])
+def test_number_and_text_columns_are_written_as_arrow_would(tmp_path, values):
+    """NumPy columns go to Arrow from their buffers (or a list, for text) instead of pa.array,
+    which would import numpy.ma: the same cells as Arrow's own conversion."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    from deltacomp.io.stream import _as_text
+
+    native = values.astype(values.dtype.newbyteorder("=")) if values.dtype.kind in "iuf" else values
+    if native.dtype.kind == "f":
+        native = native.astype(np.float64)
+    ref = pc.cast(pa.array(native), pa.string()) if native.dtype.kind != "U" else pa.array(native)
+    assert _as_text(values, "v").equals(ref)

@@ -76,9 +76,25 @@ def test_ik_imports_only_what_it_runs(tmp_path):
         f"assert main(['ik', '--in', {str(src)!r}, '--out', {str(tmp_path / 'a.csv')!r}]) == 0")
     for heavy in ("deltacomp.calibration", "deltacomp.tolerance", "deltacomp.workspace",
                   "deltacomp.errormap", "deltacomp.reports", "deltacomp.cli.calibrate",
-                  "deltacomp.cli.tolerance", "matplotlib", "dask", "pyarrow.parquet", "numba"):
+                  "deltacomp.cli.tolerance", "matplotlib", "dask", "pyarrow.parquet", "numba",
+                  "pyarrow.compute", "numpy.ma"):
         assert heavy not in mods, heavy  # 2 rows: the NumPy path, numba never imported
     assert (tmp_path / "a.csv").read_text().startswith("x_mm,y_mm,z_mm,theta1_deg")
+
+
+@pytest.mark.parametrize("command", [["errors", "--model", "exact"], ["compensate", "--predictor", "exact"], ["fk"]])
+def test_point_file_commands_leave_pyarrow_compute_and_numpy_ma_unimported(tmp_path, command):
+    """Their common paths cast through io._read.arrow_cast and build Arrow arrays from buffers:
+    neither pyarrow.compute (~30 ms of start-up) nor numpy.ma (~10 ms) is imported."""
+    src = tmp_path / "p.csv"
+    if command[0] == "fk":
+        src.write_text("theta1_deg,theta2_deg,theta3_deg\n10,12,9\n0,0,0\n")
+    else:
+        src.write_text("x_mm,y_mm,z_mm,label\n0,-500,0,a\n10,-520,5,b\n")
+    mods = _modules_after(
+        "from deltacomp.cli import main\n"
+        f"assert main({command + ['--in', str(src), '--out', str(tmp_path / 'o.csv')]!r}) == 0")
+    assert "pyarrow.compute" not in mods and "numpy.ma" not in mods
 
 
 def test_unknown_command_still_gets_did_you_mean(capsys):

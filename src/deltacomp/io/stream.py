@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import io
 import queue
+import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -536,8 +537,6 @@ class ChunkReader:
                      None if line_numbers is None else np.asarray(line_numbers, dtype=np.int64))
 
     def close(self) -> None:
-        import sys
-
         if self._ahead is not None:  # the reading thread stops before its file closes
             self._ahead.stop()
         fh, self._fh = self._fh, None
@@ -649,7 +648,6 @@ def _compiled_formatter(n: int) -> bool:
     """Whether to format ``n`` floats with the compiled formatter: never a reason to import
     numba (a command on the NumPy path keeps its start-up), nor under ``DELTACOMP_NO_NUMBA``."""
     import os
-    import sys
 
     return (n >= FORMAT_KERNEL_MIN and "numba" in sys.modules
             and os.environ.get("DELTACOMP_NO_NUMBA", "") in ("", "0"))
@@ -671,6 +669,22 @@ def _as_text(values: Any, name: str) -> Any:
     return _text_and_plain(values, name)[0]
 
 
+def _arrow_numbers(arr: NDArray) -> Any:
+    """A 1-D NumPy array of numbers or booleans as an Arrow array, from its buffer: ``pa.array``
+    would import numpy.ma to ask whether it is masked (~10 ms of a small file's command; numba,
+    when it runs, imports it anyway)."""
+    import pyarrow as pa
+
+    if arr.dtype.kind == "b":
+        return pa.Array.from_buffers(pa.bool_(), len(arr),
+                                     [None, pa.py_buffer(np.packbits(arr, bitorder="little"))])
+    arr = np.ascontiguousarray(arr)
+    if arr.dtype.byteorder == ">":
+        arr = arr.astype(arr.dtype.newbyteorder("="))
+    return pa.Array.from_buffers(pa.from_numpy_dtype(arr.dtype), len(arr),
+                                 [None, pa.py_buffer(arr)])
+
+
 def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
     """:func:`_as_text` and whether the text certainly has no quoted cell (numbers and
     booleans never need quotes: no second scan of their text)."""
@@ -685,14 +699,12 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
         if arr.dtype.kind in "fc":
             if arr.dtype.kind == "c":
                 raise ValueError(f"column '{name}': complex values cannot be written")
-            # from the buffer: pa.array would import numpy.ma to ask whether it is masked
-            # (~10 ms of a small file's command; numba, when it runs, imports it anyway)
-            arr = np.ascontiguousarray(arr, dtype=np.float64)
-            values = pa.Array.from_buffers(pa.float64(), len(arr), [None, pa.py_buffer(arr)])
+            values = _arrow_numbers(arr.astype(np.float64, copy=False))
         elif arr.dtype.kind in "iub":
-            values = pa.array(arr)
+            values = _arrow_numbers(arr)
         elif arr.dtype.kind == "U":
-            values = pa.array(arr, pa.string())
+            # a list while numpy.ma is not imported (see _arrow_numbers); the array is faster
+            values = pa.array(arr if "numpy.ma" in sys.modules else arr.tolist(), pa.string())
         else:  # objects: text as str() gives it
             try:
                 values = pa.array(arr, pa.string())
