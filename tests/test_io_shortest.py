@@ -396,6 +396,16 @@ def test_csv_lines_equal_arrows_writer(n, kinds, seed):
     assert S.csv_lines(columns).tobytes() == arrow_lines(columns)
 
 
+def test_csv_lines_take_arrow_columns_chunked_or_not():
+    """Arrow float64 and string arrays, chunked or not, as their NumPy / string counterparts."""
+    x = np.array([1.0, -2.5, 1e-7, np.inf])
+    text = pa.array(["a", "", "b c", "d"])
+    ref = S.csv_lines([text, x]).tobytes()
+    for f, t in [(pa.array(x), text), (pa.chunked_array([x[:1], x[1:]]), pa.chunked_array([text])),
+                 (pa.chunked_array([x]), pa.chunked_array([text[:2], text[2:]]))]:
+        assert S.csv_lines([t, f]).tobytes() == ref == arrow_lines([text, x])
+
+
 def test_csv_lines_of_typical_point_rows():
     """Three pass-through text columns and three angle columns, 50,000 rows (a CLI chunk):
     Arrow's bytes, and each line reads back to the same floats."""
@@ -414,8 +424,10 @@ def test_csv_lines_of_typical_point_rows():
     ([np.zeros(3), np.zeros(2)], r"column 1 has 2 values, column 0 has 3"),
     ([np.zeros((3, 1))], r"column 0: expected float64 of shape \(3,\), got float64 of shape \(3, 1\)"),
     ([np.arange(3)], "got int64"),
-    ([pa.array([1, 2])], "expected a string array without nulls, got int64"),
+    ([pa.array([1, 2])], "expected a string or float64 array without nulls, got int64"),
     ([pa.array(["a", None])], "with 1 nulls"),
+    ([pa.chunked_array([pa.array([1.0, None, 2.5])])], "got double with 1 nulls"),
+    ([np.ma.masked_array([1.0, 2.0], mask=[False, True])], "a masked array"),
 ])
 def test_csv_lines_bad_input(columns, match):
     with pytest.raises(ValueError, match=match):

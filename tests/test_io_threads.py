@@ -176,6 +176,35 @@ def test_the_writer_formats_big_float_columns_compiled_with_arrows_bytes(tmp_pat
     assert (tmp_path / "kernel.csv").read_bytes() == (tmp_path / "arrow.csv").read_bytes()
 
 
+class _OtherLibraryColumn:
+    """An array-like of another library: a dtype that is not NumPy's, and __array__."""
+
+    class dtype:  # noqa: N801 - no .kind, unlike NumPy's
+        pass
+
+    def __init__(self, values):
+        self.values = values
+
+    def __len__(self):
+        return len(self.values)
+
+    def __array__(self, dtype=None, copy=None):
+        return self.values
+
+
+@pytest.mark.parametrize("background", [False, True])
+def test_array_likes_of_other_libraries_are_written_as_their_values(tmp_path, background):
+    pytest.importorskip("numba")
+    import deltacomp.io.stream as stream
+
+    f = np.random.default_rng(5).uniform(-1, 1, stream.FORMAT_KERNEL_MIN + 3)
+    with ChunkWriter(tmp_path / "like.csv", ["a", "b"], background=background) as w:
+        w.write({"a": _OtherLibraryColumn(f), "b": f})
+    with ChunkWriter(tmp_path / "plain.csv", ["a", "b"], background=background) as w:
+        w.write({"a": f, "b": f})
+    assert (tmp_path / "like.csv").read_bytes() == (tmp_path / "plain.csv").read_bytes()
+
+
 def test_a_writer_error_before_the_callers_error_is_the_one_raised(tmp_path, monkeypatch):
     import errno
 

@@ -24,6 +24,7 @@ The layout
 
 from __future__ import annotations
 
+import sys
 from typing import Any, Sequence
 
 import numpy as np
@@ -590,9 +591,9 @@ def csv_lines(columns: Sequence[Any]) -> NDArray[np.uint8]:
 
     Parameters
     ----------
-    columns : sequence of (ndarray of float64, shape (n,)) or pyarrow.StringArray of length n
-        The columns in order; text without nulls, and none of its cells may need quotes (the
-        caller's check: they are copied as they are).
+    columns : sequence of (ndarray of float64, shape (n,)) or pyarrow string / float64 arrays
+        The columns in order (Arrow's chunked arrays too), without nulls or masks; no text cell
+        may need quotes (the caller's check: they are copied as they are).
 
     Returns
     -------
@@ -602,8 +603,8 @@ def csv_lines(columns: Sequence[Any]) -> NDArray[np.uint8]:
     Raises
     ------
     ValueError
-        If the columns are not all of one length ``n``, a float column is not 1-D float64 or a
-        text column is not a pyarrow string array without nulls.
+        If the columns are not all of one length ``n``, a NumPy column is not 1-D float64 or is
+        masked, or an Arrow column is not string or float64 or has nulls.
     """
     import pyarrow as pa
 
@@ -615,19 +616,26 @@ def csv_lines(columns: Sequence[Any]) -> NDArray[np.uint8]:
     for c, col in enumerate(columns):
         if len(col) != n:
             raise ValueError(f"csv_lines: column {c} has {len(col)} values, column 0 has {n}")
+        if isinstance(col, pa.ChunkedArray):
+            col = col.combine_chunks()
         if isinstance(col, pa.Array):
-            if not pa.types.is_string(col.type) or col.null_count:
-                raise ValueError(f"csv_lines: column {c}: expected a string array without nulls, "
-                                 f"got {col.type} with {col.null_count} nulls")
-            kinds[c] = -1 - len(texts)
-            texts.append(col)
-        else:
-            arr = np.asarray(col)
-            if arr.ndim != 1 or arr.dtype != np.float64:
-                raise ValueError(f"csv_lines: column {c}: expected float64 of shape ({n},), got "
-                                 f"{arr.dtype} of shape {arr.shape}")
-            kinds[c] = len(floats)
-            floats.append(arr)
+            if col.null_count or not (pa.types.is_string(col.type) or pa.types.is_float64(col.type)):
+                raise ValueError(f"csv_lines: column {c}: expected a string or float64 array "
+                                 f"without nulls, got {col.type} with {col.null_count} nulls")
+            if pa.types.is_string(col.type):
+                kinds[c] = -1 - len(texts)
+                texts.append(col)
+                continue
+            col = col.to_numpy()
+        if "numpy.ma" in sys.modules and isinstance(col, np.ma.MaskedArray):
+            raise ValueError(f"csv_lines: column {c}: a masked array (write its values or "
+                             "their text: the mask would be lost)")
+        arr = np.asarray(col)
+        if arr.ndim != 1 or arr.dtype != np.float64:
+            raise ValueError(f"csv_lines: column {c}: expected float64 of shape ({n},), got "
+                             f"{arr.dtype} of shape {arr.shape}")
+        kinds[c] = len(floats)
+        floats.append(arr)
     bits = np.empty((len(floats), n), np.float64)
     for j, arr in enumerate(floats):
         bits[j] = arr

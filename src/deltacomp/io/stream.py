@@ -640,8 +640,14 @@ def _float_values(values: Any) -> bool:
 
     if isinstance(values, (pa.Array, pa.ChunkedArray)):
         return pa.types.is_floating(values.type) and not values.null_count
-    kind = getattr(values, "dtype", None)
-    return kind is not None and kind.kind == "f" and getattr(values, "ndim", 0) == 1
+    dtype = getattr(values, "dtype", None)  # a NumPy array's (not another library's dtype)
+    return (isinstance(values, np.ndarray) and isinstance(dtype, np.dtype) and dtype.kind == "f"
+            and values.ndim == 1 and not _masked(values))
+
+
+def _masked(values: Any) -> bool:
+    """Whether ``values`` is a NumPy masked array (asked only once numpy.ma is imported)."""
+    return "numpy.ma" in sys.modules and isinstance(values, np.ma.MaskedArray)
 
 
 def _compiled_formatter(n: int) -> bool:
