@@ -406,7 +406,7 @@ class ChunkReader:
             return pa.table({n: pa.array([], pa.string()) for n in names}).rename_columns(self.columns), line_numbers
         try:
             table = pcsv.read_csv(
-                pa.BufferReader(body),
+                io.BytesIO(body),
                 read_options=pcsv.ReadOptions(column_names=names, use_threads=False),
                 parse_options=pcsv.ParseOptions(newlines_in_values=False, ignore_empty_lines=False),
                 convert_options=pcsv.ConvertOptions(
@@ -632,6 +632,21 @@ FORMAT_KERNEL_MIN = 1 << 14
 #: Rows a compiled line write formats at a time (:meth:`ChunkWriter._write_lines`): its buffer
 #: is about ``rows * (the row's text + 26 bytes a float)``, ~10 MB for 6 columns.
 LINES_ROWS = 1 << 16
+
+
+#: Bytes handed to the file at a time: the kernel's write of a few MB at once into the page cache
+#: took about 10x the system time of the same bytes in smaller pieces, now and then (230 MB to a
+#: file on the 2-core Xeon VM, ``python benchmarks/bench_write_size.py --rounds 6``: 3.8 MB
+#: writes 0.04-0.53 s of system time, two rounds of six near 0.5 s; 256 KiB writes 0.04-0.05 s;
+#: ``compensate`` on 1e6 rows, its 3.7 MB chunks in one write each, had 0.47-0.76 s of system
+#: time in 3 of 4 runs of ``/usr/bin/time``, against 0.21-0.28 s before the compiled lines).
+WRITE_BYTES = 1 << 18
+
+
+def _write_pieces(file: Any, data: memoryview) -> None:
+    """Write ``data`` to ``file`` in pieces of at most :data:`WRITE_BYTES` (no copies)."""
+    for lo in range(0, len(data), WRITE_BYTES):
+        file.write(data[lo:lo + WRITE_BYTES])
 
 
 def _float_values(values: Any) -> bool:
@@ -861,7 +876,7 @@ class ChunkWriter(CommitOnExit):
                 line = pc.binary_join_element_wise(line, "", "\n")  # each row + "\n"
                 buf = line.buffers()
                 offsets = np.frombuffer(buf[1], dtype=np.int32)[line.offset: line.offset + len(line) + 1]
-                self._out.file.write(memoryview(buf[2])[int(offsets[0]): int(offsets[-1])])
+                _write_pieces(self._out.file, memoryview(buf[2])[int(offsets[0]): int(offsets[-1])])
             else:
                 # no cell needs quotes: Arrow's CSV writer joins them (~7x the join above)
                 import pyarrow.csv as pcsv
@@ -897,7 +912,7 @@ class ChunkWriter(CommitOnExit):
 
         for lo in range(0, n, LINES_ROWS):
             part = [col[lo:lo + LINES_ROWS] for col in cols]
-            self._out.file.write(memoryview(csv_lines(part)))
+            _write_pieces(self._out.file, memoryview(csv_lines(part)))
         return True
 
     def commit(self) -> None:
