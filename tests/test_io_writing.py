@@ -426,3 +426,34 @@ def test_number_and_text_columns_are_written_as_arrow_would(tmp_path, values):
         native = native.astype(np.float64)
     ref = pc.cast(pa.array(native), pa.string()) if native.dtype.kind != "U" else pa.array(native)
     assert _as_text(values, "v").equals(ref)
+
+
+def test_text_cells_end_at_their_first_nul_whatever_is_imported(tmp_path):
+    """Arrow's conversion of a NumPy text array ends each cell at its first NUL; the writer's own
+    conversion (a list, so as not to import numpy.ma) does the same, in a process that has not
+    imported numpy.ma and in one that has."""
+    code = (
+        "import sys, numpy as np\n"
+        "from deltacomp.io.stream import ChunkWriter\n"
+        "assert 'numpy.ma' not in sys.modules\n"
+        "v = np.array(['a\\x00b', 'c', '\\x00x', 'plain'])\n"
+        f"with ChunkWriter({str(tmp_path / 'before.csv')!r}, ['a']) as w: w.write({{'a': v}})\n"
+        "import numpy.ma\n"
+        f"with ChunkWriter({str(tmp_path / 'after.csv')!r}, ['a']) as w: w.write({{'a': v}})\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert (tmp_path / "before.csv").read_bytes() == b'a\na\nc\n""\nplain\n'
+    assert (tmp_path / "after.csv").read_bytes() == (tmp_path / "before.csv").read_bytes()
+
+
+def test_parquet_takes_byte_swapped_numbers_as_csv_does(tmp_path):
+    import pyarrow.parquet as pq
+
+    from deltacomp.io import ChunkWriter
+
+    cols = {"i": np.array([1, -2, 2**40], dtype=">i8"), "f": np.array([1.5, -0.0, 1e300], dtype=">f8"),
+            "b": np.array([True, False, True])}
+    with ChunkWriter(tmp_path / "o.parquet", list(cols)) as w:
+        w.write(cols)
+    table = pq.read_table(tmp_path / "o.parquet")
+    for name, v in cols.items():
+        assert table.column(name).to_pylist() == v.tolist()

@@ -706,6 +706,31 @@ def _arrow_numbers(arr: NDArray) -> Any:
                                  [None, pa.py_buffer(arr)])
 
 
+def _arrow_column(arr: NDArray) -> Any:
+    """A NumPy column for a Parquet file: numbers and booleans from their buffers (as the CSV
+    writer takes them: byte-swapped arrays too), the rest by ``pa.array``."""
+    import pyarrow as pa
+
+    if arr.ndim == 1 and arr.dtype.kind in "biuf":
+        return _arrow_numbers(arr)
+    return pa.array(arr)
+
+
+def _arrow_text(arr: NDArray) -> Any:
+    """A 1-D NumPy text (``U``) array as an Arrow string array, each cell ending at its first NUL
+    as Arrow's conversion of the array does. From a list: ``pa.array`` of the array would import
+    numpy.ma (see :func:`_arrow_numbers`); the list costs about the same (18.5 against 16.6 ms
+    for 200,000 labels, measured by the review)."""
+    import pyarrow as pa
+
+    cells = arr.tolist()
+    values = pa.array(cells, pa.string())
+    data = values.buffers()[2]
+    if data is not None and len(data) and not np.frombuffer(data, np.uint8).all():
+        values = pa.array([c.partition("\0")[0] for c in cells], pa.string())
+    return values
+
+
 def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
     """:func:`_as_text` and whether the text certainly has no quoted cell (numbers and
     booleans never need quotes: no second scan of their text)."""
@@ -724,8 +749,7 @@ def _text_and_plain(values: Any, name: str) -> tuple[Any, bool]:
         elif arr.dtype.kind in "iub":
             values = _arrow_numbers(arr)
         elif arr.dtype.kind == "U":
-            # a list while numpy.ma is not imported (see _arrow_numbers); the array is faster
-            values = pa.array(arr if "numpy.ma" in sys.modules else arr.tolist(), pa.string())
+            values = _arrow_text(arr)
         else:  # objects: text as str() gives it
             try:
                 values = pa.array(arr, pa.string())
@@ -850,7 +874,7 @@ class ChunkWriter(CommitOnExit):
             import pyarrow.parquet as pq
 
             arrays = [d.combine_chunks() if isinstance(d, pa.ChunkedArray) else
-                      (d if isinstance(d, pa.Array) else pa.array(np.asarray(d)))
+                      (d if isinstance(d, pa.Array) else _arrow_column(np.asarray(d)))
                       for d in (data[c] for c in self.columns)]
             table = pa.table(dict(zip(self.columns, arrays)))
             if self._pq is None:
