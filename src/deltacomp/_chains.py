@@ -25,6 +25,12 @@ _KIND_NAMES = {"c": "complex numbers", "U": "strings", "S": "byte strings",
                "V": "structured records"}
 
 
+def is_masked_array(x: object) -> bool:
+    """Whether ``x`` is a NumPy masked array. A masked array exists only once numpy.ma is
+    imported: asking ``np.ma`` before would import it (~8-10 ms of every command's start-up)."""
+    return "numpy.ma" in sys.modules and isinstance(x, np.ma.MaskedArray)
+
+
 def as_real_array(x: object, name: str) -> NDArray[np.float64]:
     """``x`` as a float64 array, refusing what ``np.asarray(x, dtype=float)`` would accept
     wrongly: complex values (the imaginary part would be dropped), strings (they would be
@@ -39,9 +45,7 @@ def as_real_array(x: object, name: str) -> NDArray[np.float64]:
         ``x`` is a ragged nested sequence.
     """
     if type(x) is not np.ndarray:
-        # a masked array exists only once numpy.ma is imported: asking np.ma before would import
-        # it (~8 ms of every command's start-up)
-        if "numpy.ma" in sys.modules and isinstance(x, np.ma.MaskedArray):
+        if is_masked_array(x):
             nmask = int(np.ma.getmaskarray(x).sum())
             if nmask:
                 raise ArrayTypeError(

@@ -24,10 +24,10 @@ The layout
 
 from __future__ import annotations
 
-import sys
 from typing import Any, Sequence
 
 import numpy as np
+from .._chains import is_masked_array
 from .._numba_cache import njit
 from numpy.typing import NDArray
 
@@ -627,7 +627,7 @@ def csv_lines(columns: Sequence[Any]) -> NDArray[np.uint8]:
                 texts.append(col)
                 continue
             col = col.to_numpy()
-        if "numpy.ma" in sys.modules and isinstance(col, np.ma.MaskedArray):
+        if is_masked_array(col):
             raise ValueError(f"csv_lines: column {c}: a masked array (write its values or "
                              "their text: the mask would be lost)")
         arr = np.asarray(col)
